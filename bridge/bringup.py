@@ -10,6 +10,7 @@ import time
 
 from records.session import ALL_LINKS, RunRecording
 
+from . import cores
 from .plants import xplane_plant
 from .ports import ports_for
 from .sensors import SensorNoise
@@ -41,6 +42,13 @@ def parse_speedup(text):
     if not value > 0:
         raise argparse.ArgumentTypeError("speed-up must be > 0")
     return value
+
+
+def parse_cpu(text):
+    try:
+        return cores.parse_cpu(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def parse_vehicles(text):
@@ -100,6 +108,10 @@ def build_parser():
                     help="vehicle kinds in order, e.g. rover (vehicle i gets sysid i+1)")
     ap.add_argument("--speedup", type=parse_speedup, default=1.0,
                     help="simulated seconds per wall second: 1 (default, for QGC), any factor, or max")
+    ap.add_argument("--cpu", type=parse_cpu, default="auto",
+                    help="core placement: auto (default: one core for the world and every autopilot at "
+                         "--speedup max, where they take turns; the kernel's choice when paced), all, or a "
+                         "core number")
     ap.add_argument("--home", type=parse_home, default=DEFAULT_HOME, help="LAT,LON,ALT_M of the world origin")
     ap.add_argument("--seed", type=int, default=0, help="random seed of sensors and wind (default 0)")
     ap.add_argument("--instance-offset", type=int, default=0,
@@ -196,10 +208,15 @@ def main(argv=None):
     recording = start_recording(world, args) if args.record else None
     tap = recording.tap_address if recording else None
     children = [start_autopilot(i, kind, args, tap) for i, kind in enumerate(args.vehicles)]
+    # After the recorder has started: it works in parallel, on whatever core is free.
+    core = cores.choose(args.cpu, fast_lockstep=math.isinf(args.speedup))
+    for pid in [0] + [child.pid for child in children]:
+        cores.pin(pid, core)
     truth_log = TruthLog(args.truth_log, world) if args.truth_log else None
     print(endpoint_table(args.vehicles, args.instance_offset, args.gcs_port, args.host), flush=True)
     speed = "max" if math.isinf(args.speedup) else f"{args.speedup:g}x"
-    print(f"world: home {args.home}, seed {args.seed}, speed-up {speed}; Ctrl-C stops", flush=True)
+    placed = "" if core is None else f", on core {core}"
+    print(f"world: home {args.home}, seed {args.seed}, speed-up {speed}{placed}; Ctrl-C stops", flush=True)
     code = 0
     try:
         deadline = time.monotonic() + 30
