@@ -1,12 +1,14 @@
 """Sensor models: truth -> what the autopilot's drivers would read (reference 10.4).
 
-Every model draws from one seeded `random.Random` per vehicle, in a fixed order each step, so a run
-is reproducible bit for bit for a given seed.
+Every model draws from one seeded normal stream per vehicle, a fixed number of draws each sample,
+so a run is reproducible bit for bit for a given seed.
 """
 import math
 import random
 from collections import deque
 from dataclasses import dataclass
+
+import numpy as np
 
 from .plants.state import GRAVITY_M_S2, TruthState
 
@@ -62,6 +64,25 @@ def isa_pressure_hpa(alt_amsl_m: float) -> float:
     return 1013.25 * (1.0 - 2.25577e-5 * alt_amsl_m) ** 5.25588
 
 
+class NormalStream:
+    """Standard normal draws from numpy's seeded generator, a block at a time: the IMU takes eleven
+    a sample at 400 Hz, and a draw from a block costs a tenth of a random.gauss call."""
+
+    BLOCK = 4096
+
+    def __init__(self, seed: int):
+        self._generator = np.random.default_rng(seed)
+        self._block = []
+        self._next = 0
+
+    def take(self, n: int) -> list:
+        i = self._next
+        if i + n > len(self._block):
+            self._block, i = self._generator.standard_normal(self.BLOCK).tolist(), 0
+        self._next = i + n
+        return self._block[i:i + n]
+
+
 class SensorSuite:
     """IMU, magnetometer, barometer every step; GPS at its own rate with latency."""
 
@@ -69,11 +90,11 @@ class SensorSuite:
         self.frame = frame              # geodesy.LocalFrame at the world's home
         self.home = frame.origin
         self.noise = noise or SensorNoise()
-        self.rng = random.Random(seed)
+        self.normals = NormalStream(seed)
         n = self.noise
-        g = self.rng.gauss
-        self.gyro_bias = [g(0, n.gyro_bias_rad_s) for _ in range(3)]
-        self.accel_bias = [g(0, n.accel_bias_m_s2) for _ in range(3)]
+        z = self.normals.take(6)
+        self.gyro_bias = [z[i] * n.gyro_bias_rad_s for i in range(3)]
+        self.accel_bias = [z[3 + i] * n.accel_bias_m_s2 for i in range(3)]
         self.baro_offset_m = 0.0
         self.gps_markov = [0.0, 0.0, 0.0]
         self.gps_queue = deque()
@@ -82,14 +103,16 @@ class SensorSuite:
 
     def imu(self, truth: TruthState, dt: float):
         """(accel xyz, gyro xyz, mag xyz, abs_pressure_hpa, pressure_alt_m, temperature_c)."""
-        n, g = self.noise, self.rng.gauss
-        f, w = truth.specific_force_body_m_s2, truth.omega_body_rad_s
-        accel = [f[i] + self.accel_bias[i] + g(0, n.accel_noise_m_s2) for i in range(3)]
-        gyro = [w[i] + self.gyro_bias[i] + g(0, n.gyro_noise_rad_s) for i in range(3)]
-        mag_body = rotate_ned_to_body(truth.quat_wxyz, EARTH_FIELD_NED_GAUSS)
-        mag = [mag_body[i] + g(0, n.mag_noise_gauss) for i in range(3)]
-        self.baro_offset_m += g(0, n.baro_drift_m_s * math.sqrt(dt)) if n.baro_drift_m_s else 0.0
-        alt_amsl = self.home[2] - truth.pos_ned_m[2] + self.baro_offset_m + g(0, n.baro_noise_m)
+        n = self.noise
+        z = self.normals.take(11)
+        f, w, ab, gb = truth.specific_force_body_m_s2, truth.omega_body_rad_s, self.accel_bias, self.gyro_bias
+        sa, sg, sm = n.accel_noise_m_s2, n.gyro_noise_rad_s, n.mag_noise_gauss
+        accel = [f[0] + ab[0] + z[0] * sa, f[1] + ab[1] + z[1] * sa, f[2] + ab[2] + z[2] * sa]
+        gyro = [w[0] + gb[0] + z[3] * sg, w[1] + gb[1] + z[4] * sg, w[2] + gb[2] + z[5] * sg]
+        mb = rotate_ned_to_body(truth.quat_wxyz, EARTH_FIELD_NED_GAUSS)
+        mag = [mb[0] + z[6] * sm, mb[1] + z[7] * sm, mb[2] + z[8] * sm]
+        self.baro_offset_m += z[9] * n.baro_drift_m_s * math.sqrt(dt)
+        alt_amsl = self.home[2] - truth.pos_ned_m[2] + self.baro_offset_m + z[10] * n.baro_noise_m
         return accel, gyro, mag, isa_pressure_hpa(alt_amsl), alt_amsl, 20.0
 
     def gps(self, truth: TruthState, now_s: float):
@@ -104,16 +127,17 @@ class SensorSuite:
         return None
 
     def _sample_gps(self, truth: TruthState):
-        n, g = self.noise, self.rng.gauss
+        n = self.noise
+        z = self.normals.take(9)
         dt = 1.0 / n.gps_rate_hz
         decay = math.exp(-dt / n.gps_markov_tau_s)
         drive = math.sqrt(1 - decay * decay)
         pos = []
         for i in range(3):
             scale = n.gps_vertical_factor if i == 2 else 1.0
-            self.gps_markov[i] = decay * self.gps_markov[i] + drive * g(0, n.gps_markov_sigma_m * scale)
-            pos.append(truth.pos_ned_m[i] + self.gps_markov[i] + g(0, n.gps_white_m * scale))
-        vel = [truth.vel_ned_m_s[i] + g(0, n.gps_vel_noise_m_s) for i in range(3)]
+            self.gps_markov[i] = decay * self.gps_markov[i] + drive * z[i] * n.gps_markov_sigma_m * scale
+            pos.append(truth.pos_ned_m[i] + self.gps_markov[i] + z[3 + i] * n.gps_white_m * scale)
+        vel = [truth.vel_ned_m_s[i] + z[6 + i] * n.gps_vel_noise_m_s for i in range(3)]
         lat, lon, alt = self.frame.to_geodetic(*pos)
         return {"lat_deg": lat, "lon_deg": lon, "alt_m": alt, "vel_ned": vel,
                 "eph_m": max(0.3, 2 * n.gps_markov_sigma_m), "epv_m": max(0.5, 3 * n.gps_markov_sigma_m),

@@ -1,8 +1,9 @@
 """The world: owns simulated time and every vehicle's plant, and serves the PX4 simulator MAVLink
 API (DESIGN section 3) to one autopilot per vehicle over TCP, in lockstep.
 
-One step of the world is one physics step (400 Hz). A vehicle's autopilot is sent HIL_SENSOR every
-`sensor_period_steps` steps and the world does not advance until every connected autopilot has
+One step of the world is the shortest lockstep period (400 Hz with a helicopter, 50 Hz for rovers
+alone); a plant that `substeps` splits the step into its own physics steps. A vehicle's autopilot is
+sent HIL_SENSOR every `period_steps` steps and the world does not advance until every connected autopilot has
 answered its last HIL_SENSOR with HIL_ACTUATOR_CONTROLS.
 
 Free-running plants (X-Plane, bridge/plants/xplane_plant.py, `free_running = True`) are not stepped
@@ -34,6 +35,9 @@ DEFAULT_SENSOR_RATE_HZ = {"rover": 50.0, "heli": 400.0}
 # HIL_SENSOR.fields_updated: accel, gyro, mag, abs pressure, pressure alt, temperature.
 HIL_SENSOR_FIELDS = 0x1FFF
 REPLY_TIMEOUT_S = 5.0   # wall time an autopilot may take to answer before it leaves lockstep
+# HIL_STATE_QUATERNION (ground truth) goes with every HIL_SENSOR up to this rate; an autopilot that
+# estimates from the truth asks for more with MAV_CMD_SET_MESSAGE_INTERVAL on the plant link.
+TRUTH_DEFAULT_RATE_HZ = 50.0
 CHARGER_POWER_W = 400.0  # the deck's charger: a 12S 5 Ah pack (222 Wh) from empty in ~35 min
 
 
@@ -65,6 +69,7 @@ class _Slot:
     label: str = ""
     withheld: bool = False       # free-running plant without usable data: no HIL_SENSOR meanwhile
     camera: LandingCamera | None = None
+    truth_period_steps: int = 1     # HIL_STATE_QUATERNION every this many steps (0: never)
 
 
 @dataclass
@@ -104,9 +109,14 @@ class World:
         for plant in plants:
             if isinstance(plant, HeliPlant):
                 plant.surface = self.surface_at
-        # The base step is the fastest plant's (a rover-only world needs no 400 Hz loop).
-        self.rate_hz = max((p.rate_hz for p in plants), default=PHYSICS_RATE_HZ)
+        # The base step is the fastest lockstep exchange, or the rate of a plant that cannot split a
+        # longer step itself: a rover-only world steps at its 50 Hz HIL_SENSOR rate and the UGV plant
+        # takes four 5 ms steps inside each (the same arithmetic as four world steps, less overhead).
+        sensor_rates = [spec.sensor_rate_hz or DEFAULT_SENSOR_RATE_HZ[spec.kind] for spec in specs]
+        plant_rates = [p.rate_hz for p in plants if not getattr(p, "substeps", False)]
+        self.rate_hz = max(sensor_rates + plant_rates, default=PHYSICS_RATE_HZ)
         self.dt = 1.0 / self.rate_hz
+        self.poll_every_steps = max(1, round(0.04 * self.rate_hz))
         # Decks first: a helicopter is placed at rest on whatever is below its spawn point.
         for spec, plant in sorted(zip(specs, plants), key=lambda sp: isinstance(sp[1], HeliPlant)):
             plant.reset(spec.spawn_ned_m, spec.spawn_yaw_rad)
@@ -119,6 +129,7 @@ class World:
                          period_steps=max(1, round(self.rate_hz / rate_hz)),
                          plant_period_steps=max(1, round(self.rate_hz / plant.rate_hz)),
                          server=server, label=f"{spec.kind}{i}")
+            slot.truth_period_steps = self._truth_period(slot, 0.0)
             if isinstance(plant, HeliPlant):
                 slot.camera = LandingCamera(seed * 1000 + 500 + i)
             self.selector.register(server, selectors.EVENT_READ, ("accept", slot))
@@ -154,6 +165,7 @@ class World:
         slot.encoder = Encoder(0, 0, PLANT_TO_AUTOPILOT)
         slot.decoder = Decoder(AUTOPILOT_TO_PLANT)
         slot.awaiting_reply = False
+        slot.truth_period_steps = self._truth_period(slot, 0.0)      # a new autopilot: default rate
         self.selector.register(conn, selectors.EVENT_READ, ("data", slot))
         self.log(f"[world] {slot.label}: autopilot connected from {addr[0]}:{addr[1]}")
 
@@ -182,9 +194,34 @@ class World:
             self.tap(self.slots.index(slot), "in", data)
         for msg in slot.decoder.feed(data):
             if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-                slot.controls = [c if math.isfinite(c) else 0.0 for c in msg.controls]
+                controls = msg.controls
+                slot.controls = controls if all(map(math.isfinite, controls)) else \
+                    [c if math.isfinite(c) else 0.0 for c in controls]
                 slot.awaiting_reply = False
                 slot.replies += 1
+            else:
+                self._command(slot, msg)
+
+    def _command(self, slot: _Slot, msg):
+        """COMMAND_LONG on the plant link: only SET_MESSAGE_INTERVAL for HIL_STATE_QUATERNION."""
+        ok = (msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+              and msg.param1 == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION and math.isfinite(msg.param2))
+        if ok:
+            slot.truth_period_steps = self._truth_period(slot, msg.param2)
+        result = mavlink.MAV_RESULT_ACCEPTED if ok else (
+            mavlink.MAV_RESULT_DENIED if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+            else mavlink.MAV_RESULT_UNSUPPORTED)
+        self._send(slot, slot.encoder.pack(mavlink.MAVLink_command_ack_message, msg.command, result, 0, 0,
+                                           msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _truth_period(self, slot: _Slot, interval_us: float) -> int:
+        """Steps between truth messages, a multiple of the HIL_SENSOR period: interval 0 is the
+        default rate, -1 none, else the interval asked for (at most one per HIL_SENSOR)."""
+        if interval_us < 0:
+            return 0
+        sensor_rate_hz = self.rate_hz / slot.period_steps
+        every_s = 1.0 / TRUTH_DEFAULT_RATE_HZ if interval_us == 0 else interval_us * 1e-6
+        return slot.period_steps * max(1, round(every_s * sensor_rate_hz))
 
     def _poll(self, timeout):
         for key, _ in self.selector.select(timeout):
@@ -205,7 +242,7 @@ class World:
 
     # --- lockstep -----------------------------------------------------------------------------
     def _send_sensors(self, slot: _Slot):
-        """HIL_GPS (when a fix is due), HIL_STATE_QUATERNION, BATTERY_STATUS (1 Hz), then HIL_SENSOR:
+        """HIL_GPS (when a fix is due), HIL_STATE_QUATERNION (when due), BATTERY_STATUS (1 Hz), then HIL_SENSOR:
         the autopilot runs one cycle per HIL_SENSOR, so it comes last and closes the batch."""
         truth = slot.plant.truth
         time_usec = int(round(self.time_s * 1e6))
@@ -219,7 +256,8 @@ class World:
                 int(round(fix["alt_m"] * 1000)), int(fix["eph_m"] * 100), int(fix["epv_m"] * 100),
                 int(round(math.hypot(vn, ve) * 100)), int(round(vn * 100)), int(round(ve * 100)),
                 int(round(vd * 100)), int(round(cog * 100)) % 36000, fix["satellites"], 0, 0))
-        out.append(self._truth_message(slot, time_usec))
+        if slot.truth_period_steps and self.step_count % slot.truth_period_steps == 0:
+            out.append(self._truth_message(slot, time_usec))
         if self.step_count % round(self.rate_hz) == 0:
             out.append(self._battery_message(truth))
         if slot.camera is not None and self.decks:
@@ -233,17 +271,20 @@ class World:
         out.append((
             mavlink.MAVLink_hil_sensor_message, time_usec, accel[0], accel[1], accel[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
             press_hpa, 0.0, press_alt, temp, HIL_SENSOR_FIELDS, 0))
-        data = b"".join(slot.encoder.pack(*m) for m in out)
+        if self._send(slot, b"".join(slot.encoder.pack(*m) for m in out)):
+            slot.awaiting_reply = True
+            slot.asked_at_wall = time.monotonic()
+
+    def _send(self, slot: _Slot, data: bytes) -> bool:
         if self.tap:
             self.tap(self.slots.index(slot), "out", data)
         try:
             slot.conn.sendall(data)
+            return True
         except (ConnectionError, OSError):
             self.log(f"[world] {slot.label}: send failed, autopilot dropped")
             self._drop(slot)
-            return
-        slot.awaiting_reply = True
-        slot.asked_at_wall = time.monotonic()
+            return False
 
     @staticmethod
     def _battery_message(truth):
@@ -287,13 +328,15 @@ class World:
 
     def step(self):
         """Advance the world by one physics step, in lockstep with the autopilots."""
-        due = [s for s in self.slots if s.conn is not None and self.step_count % s.period_steps == 0]
-        if due or self.step_count % 8 == 0:
+        if self.step_count % self.poll_every_steps == 0:
             self._poll(0)         # accept connections and notice hang-ups at least every 40 ms
-        for slot in due:
-            if slot.conn is not None and self._plant_data_usable(slot):
+        asked = False
+        for slot in self.slots:
+            if slot.conn is not None and self.step_count % slot.period_steps == 0 and self._plant_data_usable(slot):
                 self._send_sensors(slot)
-        self._await_replies()
+                asked = True
+        if asked:
+            self._await_replies()
         for slot in self.slots:
             if self.step_count % slot.plant_period_steps == 0:
                 slot.plant.step(slot.controls, self.dt * slot.plant_period_steps)

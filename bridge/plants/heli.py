@@ -162,6 +162,7 @@ class HeliPlant:
     """Physical helicopter plant; see the module docstring for model, signs and integrator."""
 
     rate_hz = 400
+    substeps = True   # step(dt) splits a longer dt into equal steps of at most 1.5 / rate_hz
     surface = None   # optional callable (north, east) -> (surface_down, (vn, ve, vd), yaw_rate) or None
 
     def __init__(self, params=None, seed: int = 0, wind=None):

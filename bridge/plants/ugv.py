@@ -93,6 +93,7 @@ def battery_voltage(cells: int, soc: float) -> float:
 
 class UgvPlant:
     rate_hz = 200     # semi-implicit Euler; the fastest dynamics (50 ms motor lag) are 10 steps long
+    substeps = True   # step(dt) splits a longer dt into 1 / rate_hz steps (the world may step slower)
     name = "rover"
 
     def __init__(self, params: UgvParams | None = None):
@@ -118,23 +119,32 @@ class UgvPlant:
 
     # --- dynamics -------------------------------------------------------------------------
     def step(self, controls, dt: float) -> None:
+        """Hold the controls for dt, in steps of at most 1 / rate_hz."""
+        lo = -1.0 if self.p.reversible else 0.0
+        commands = []
+        for i in range(4):
+            u = controls[i] if i < len(controls) else 0.0
+            commands.append(0.0 if u != u else min(max(u, lo), 1.0))      # NaN -> off
+        substeps = max(1, math.ceil(dt * self.rate_hz - 1e-9))
+        h = dt / substeps
+        for _ in range(substeps):
+            self._step_once(commands, h)
+        self._update_truth()
+
+    def _step_once(self, commands, dt):
         p = self.p
-        lo = -1.0 if p.reversible else 0.0
         alpha = dt / (p.motor_lag_s + dt) if p.motor_lag_s > 0 else 1.0
-        forces = [0.0, 0.0, 0.0, 0.0]
         half = p.half_track_m
         v_left = self.speed_m_s + half * self.yaw_rate_rad_s
         v_right = self.speed_m_s - half * self.yaw_rate_rad_s
         v_noload = self.v_noload_m_s
+        state = self.thrust_state
+        rolloff_left = max(0.0, 1.0 - abs(v_left) / v_noload)
+        rolloff_right = max(0.0, 1.0 - abs(v_right) / v_noload)
+        forces = [0.0, 0.0, 0.0, 0.0]
         for i in range(4):
-            u = controls[i] if i < len(controls) else 0.0
-            if u != u:          # NaN -> off
-                u = 0.0
-            u = min(max(u, lo), 1.0)
-            self.thrust_state[i] += alpha * (u - self.thrust_state[i])
-            side_speed = v_left if i < 2 else v_right
-            rolloff = max(0.0, 1.0 - abs(side_speed) / v_noload)
-            forces[i] = thrust_n(p, self.thrust_state[i]) * rolloff
+            state[i] += alpha * (commands[i] - state[i])
+            forces[i] = thrust_n(p, state[i]) * (rolloff_left if i < 2 else rolloff_right)
         drive_left = forces[0] + forces[1]
         drive_right = forces[2] + forces[3]
         resist = self.resist_nm * math.tanh(self.yaw_rate_rad_s / p.yaw_resist_rate_rad_s)
@@ -151,7 +161,6 @@ class UgvPlant:
         self.north_m += self.speed_m_s * math.cos(self.yaw_rad) * dt
         self.east_m += self.speed_m_s * math.sin(self.yaw_rad) * dt
         self._drain_battery(forces, v_left, v_right, dt)
-        self._update_truth()
 
     def _side_friction(self, v_left, v_right, drive_left, drive_right, resist, dt):
         """Coulomb friction per side with stiction.
@@ -176,15 +185,18 @@ class UgvPlant:
         if abs(f_left) <= limit and abs(f_right) <= limit:
             return f_left, f_right
         for _ in range(8):
+            before = f_left, f_right
             f_left = min(max(-(free_left + dt * cross * f_right) / (diag * dt), -limit), limit)
             f_right = min(max(-(free_right + dt * cross * f_left) / (diag * dt), -limit), limit)
+            if (f_left, f_right) == before:      # a fixed point: further sweeps would not change it
+                break
         return f_left, f_right
 
     def _drain_battery(self, forces, v_left, v_right, dt):
         p = self.p
         mech_w = (abs(forces[0] + forces[1]) * abs(v_left) + abs(forces[2] + forces[3]) * abs(v_right))
         # Static thrust costs power too (stalled motors): ~ 4 W per newton, a DC-motor rule of thumb.
-        stall_w = 4.0 * sum(abs(f) for f in forces)
+        stall_w = 4.0 * (abs(forces[0]) + abs(forces[1]) + abs(forces[2]) + abs(forces[3]))
         power_w = p.idle_power_w + (mech_w + stall_w) / p.drive_efficiency
         volts = battery_voltage(p.battery_cells, self.soc)
         self.current_a = power_w / volts
