@@ -17,10 +17,12 @@ STX_V2 = 0xFD
 STX_V1 = 0xFE
 HEADER = struct.Struct("<BBBBBBBHB")      # stx len incompat compat seq sysid compid msgid(lo16) msgid(hi8)
 SIGNED = 0x01
+_CRC = struct.Struct("<H")
 
 
 class _Spec:
-    """Per-message layout: the struct of its wire order, CRC_EXTRA, and how to rebuild field order."""
+    """Per-message layout: the struct of its wire order, CRC_EXTRA, and two small functions made once
+    from the definition (as namedtuple makes its class): wire tuple -> record, field values -> wire tuple."""
 
     def __init__(self, cls):
         self.cls = cls
@@ -29,31 +31,35 @@ class _Spec:
         self.crc_extra = bytes([cls.crc_extra])
         self.unpacker = cls.unpacker
         self.size = cls.unpacker.size
-        # Wire order (ordered_fieldnames) -> runs of values; arrays occupy array_length slots.
-        # Where each declared field sits in the flat wire-order tuple: (start, count, is_array).
-        wire = {}
+        # Where each declared field sits in the flat wire-order tuple.
+        slots = {}
         i = 0
         for name, length in zip(cls.ordered_fieldnames, cls.array_lengths):
-            n = length if length else 1
-            wire[name] = (i, n, bool(length))
-            i += n
-        self.field_slots = [wire[name] for name in cls.fieldnames]
-        self.wire_to_field = [cls.fieldnames.index(name) for name in cls.ordered_fieldnames]
-        self.wire_is_array = [bool(length) for length in cls.array_lengths]
-        self.record = _record_class(cls)
+            slots[name] = f"list(w[{i}:{i + length}])" if length else f"w[{i}]"
+            i += length or 1
+        self.record = _record_class(cls, [slots[name] for name in cls.fieldnames])
+        wire = [f"*v[{cls.fieldnames.index(name)}]" if length else f"v[{cls.fieldnames.index(name)}]"
+                for name, length in zip(cls.ordered_fieldnames, cls.array_lengths)]
+        self.to_wire = eval(f"lambda v: ({', '.join(wire)},)")      # noqa: S307 (our own field names)
 
 
-def _record_class(cls):
+def _record_class(cls, sources):
     fields = tuple(cls.fieldnames)
+    namespace = {}
+    body = "".join(f"    self.{name} = {source}\n" for name, source in zip(fields, sources))
+    exec(f"def __init__(self, w):\n{body}", namespace)      # noqa: S102 (our own field names)
 
     class Record:
-        __slots__ = fields
+        __slots__ = fields + ("_source",)
+        __init__ = namespace["__init__"]
         _msgname = cls.msgname
         _msgid = cls.id
 
-        def __init__(self, values):
-            for name, value in zip(fields, values):
-                setattr(self, name, value)
+        def get_srcSystem(self):
+            return self._source[0]
+
+        def get_srcComponent(self):
+            return self._source[1]
 
         def get_type(self):
             return self._msgname
@@ -81,6 +87,7 @@ class Decoder:
         out = []
         pos = 0
         end = len(buf)
+        specs = self.specs
         while True:
             start = buf.find(STX_V2, pos)
             if start < 0:
@@ -90,32 +97,30 @@ class Decoder:
                 pos = start
                 break
             length = buf[start + 1]
-            signed = buf[start + 2] & SIGNED
-            frame_len = 12 + length + (13 if signed else 0)
+            frame_len = 12 + length + (13 if buf[start + 2] & SIGNED else 0)
             if end - start < frame_len:
                 pos = start
                 break
-            msg_id = buf[start + 7] | (buf[start + 8] << 8) | (buf[start + 9] << 16)
-            spec = self.specs.get(msg_id)
+            spec = specs.get(buf[start + 7] | (buf[start + 8] << 8) | (buf[start + 9] << 16))
             if spec is None:
                 pos = start + 1               # not ours (or noise): resynchronise byte by byte
                 continue
-            crc = _crc16(spec.crc_extra, _crc16(bytes(buf[start + 1:start + 10 + length]), 0xFFFF))
-            if crc != buf[start + 10 + length] | (buf[start + 11 + length] << 8) or length > spec.size:
+            crc_end = start + 10 + length
+            crc = _crc16(bytes(buf[start + 1:crc_end]) + spec.crc_extra, 0xFFFF)
+            if crc != buf[crc_end] | (buf[crc_end + 1] << 8) or length > spec.size:
                 self.bad_frames += 1
                 pos = start + 1               # resynchronise on the next start byte
                 continue
-            payload = bytes(buf[start + 10:start + 10 + length])
-            if length < spec.size:
-                payload += bytes(spec.size - length)   # MAVLink 2 trims trailing zeros
-            out.append(self._record(spec, spec.unpacker.unpack(payload)))
+            if length == spec.size:
+                flat = spec.unpacker.unpack_from(buf, start + 10)
+            else:                             # MAVLink 2 trims trailing zeros
+                flat = spec.unpacker.unpack(bytes(buf[start + 10:crc_end]) + bytes(spec.size - length))
+            record = spec.record(flat)
+            record._source = (buf[start + 5], buf[start + 6])
+            out.append(record)
             pos = start + frame_len
         del buf[:pos]
         return out
-
-    @staticmethod
-    def _record(spec, flat):
-        return spec.record([list(flat[i:i + n]) if is_array else flat[i] for i, n, is_array in spec.field_slots])
 
 
 class Encoder:
@@ -127,25 +132,16 @@ class Encoder:
     def pack(self, cls, *values):
         """Frame one message; `values` in the message's declared field order (arrays as lists)."""
         spec = self.specs[cls.id]
-        flat = []
-        for field, is_array in zip(spec.wire_to_field, spec.wire_is_array):
-            if is_array:
-                flat.extend(values[field])
-            else:
-                flat.append(values[field])
-        payload = spec.unpacker.pack(*flat)
-        length = len(payload)
-        while length > 1 and payload[length - 1] == 0:   # MAVLink 2 truncation
-            length -= 1
-        payload = payload[:length]
-        header = HEADER.pack(STX_V2, length, 0, 0, self.seq, self.sysid, self.compid,
+        payload = spec.unpacker.pack(*spec.to_wire(values)).rstrip(b"\0") or b"\0"   # MAVLink 2 truncation
+        header = HEADER.pack(STX_V2, len(payload), 0, 0, self.seq, self.sysid, self.compid,
                              cls.id & 0xFFFF, cls.id >> 16)
         self.seq = (self.seq + 1) & 0xFF
-        crc = _crc16(spec.crc_extra, _crc16(header[1:] + payload, 0xFFFF))
-        return header + payload + struct.pack("<H", crc)
+        frame = header + payload
+        return frame + _CRC.pack(_crc16(frame[1:] + spec.crc_extra, 0xFFFF))
 
 
 PLANT_TO_AUTOPILOT = (mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_gps_message,
                       mavlink.MAVLink_hil_state_quaternion_message, mavlink.MAVLink_battery_status_message,
-                      mavlink.MAVLink_landing_target_message)
-AUTOPILOT_TO_PLANT = (mavlink.MAVLink_hil_actuator_controls_message,)
+                      mavlink.MAVLink_landing_target_message, mavlink.MAVLink_command_ack_message)
+# COMMAND_LONG: MAV_CMD_SET_MESSAGE_INTERVAL for HIL_STATE_QUATERNION (the truth's rate).
+AUTOPILOT_TO_PLANT = (mavlink.MAVLink_hil_actuator_controls_message, mavlink.MAVLink_command_long_message)
