@@ -79,6 +79,7 @@ class Autopilot:
         self.pending_gps = None
         self.last_gps = None
         self.last_truth = None
+        self.setpoint = None        # the navigator's latest, held between its runs
         self.last_sensor_t = None
         self.load = 0.0
         self.plant_lost_reported = False
@@ -390,14 +391,16 @@ class Autopilot:
             if self.plant_lost_reported:
                 self.statustext("Simulator link restored", 5)
                 self.plant_lost_reported = False
+        self.plant.want_truth_every_cycle(bool(self.params["SITL_EST_TRUTH"]), dt)
         self.est.update(sensor, self.pending_gps, self.last_truth, self.clock.sim_s)
         self.pending_gps = None
         self.commander.ensure_home()
         self.commander.check_failsafes()
         if self.autostart:
             self._autostart()
-        setpoint = self.navigator.update()
-        controls = self.controller.update(setpoint, self.est, dt)
+        if self.setpoint is None or not self.state.armed or self.controller.wants_setpoint():
+            self.setpoint = self.navigator.update()
+        controls = self.controller.update(self.setpoint, self.est, dt)
         self.state.throttle = sum(controls[:4]) / 4 if self.kind == "rover" else (controls[3] + 1) / 2
         self.plant.send_actuators(sensor.time_usec, controls, self.state.armed)
         self.telemetry.tick()

@@ -77,11 +77,12 @@ class Estimator:
             ey += 2 * (y * z + w * x) * yaw_err * w_mag
             ez += (w * w - x * x - y * y + z * z) * yaw_err * w_mag
         kp, ki = self.params["ATT_W_ACC"], self.params["ATT_W_GYRO_BIAS"]
-        for i, e in enumerate((ex, ey, ez)):
-            self.gyro_bias[i] -= ki * e * dt
-        gx, gy, gz = (gyro[0] - self.gyro_bias[0] + kp * ex, gyro[1] - self.gyro_bias[1] + kp * ey,
-                      gyro[2] - self.gyro_bias[2] + kp * ez)
-        self.omega = [gyro[i] - self.gyro_bias[i] for i in range(3)]
+        bias = self.gyro_bias
+        bias[0] -= ki * ex * dt
+        bias[1] -= ki * ey * dt
+        bias[2] -= ki * ez * dt
+        self.omega = [gyro[0] - bias[0], gyro[1] - bias[1], gyro[2] - bias[2]]
+        gx, gy, gz = self.omega[0] + kp * ex, self.omega[1] + kp * ey, self.omega[2] + kp * ez
         hdt = 0.5 * dt
         w, x, y, z = (w + hdt * (-x * gx - y * gy - z * gz), x + hdt * (w * gx + y * gz - z * gy),
                       y + hdt * (w * gy - x * gz + z * gx), z + hdt * (w * gz + x * gy - y * gx))
@@ -118,11 +119,12 @@ class Estimator:
         ad = 2 * (x * z - w * y) * ax + 2 * (y * z + w * x) * ay + (1 - 2 * (x * x + y * y)) * az + GRAVITY
         self.accel_ned = [an, ae, ad]
         q_acc = (0.5 * dt) ** 2
-        for i, a in enumerate(self.accel_ned):
-            self.pos[i] += self.vel[i] * dt + 0.5 * a * dt * dt
-            self.vel[i] += a * dt
+        qv = 0.35 ** 2 * dt       # accel noise + attitude error as velocity random walk
+        pos, vel, half_dt2 = self.pos, self.vel, 0.5 * dt * dt
+        for i, a in ((0, an), (1, ae), (2, ad)):
+            pos[i] += vel[i] * dt + a * half_dt2
+            vel[i] += a * dt
             pp, pv, vv = self.cov[i]
-            qv = 0.35 ** 2 * dt       # accel noise + attitude error as velocity random walk
             self.cov[i] = [pp + 2 * dt * pv + dt * dt * vv + q_acc, pv + dt * vv, vv + qv]
 
     def _correct(self, axis, innov_pos, innov_vel, r_pos, r_vel):

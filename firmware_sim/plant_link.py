@@ -1,5 +1,8 @@
 """The autopilot's end of the plant link: a TCP client of the world speaking the PX4 simulator
-MAVLink API (HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION in; HIL_ACTUATOR_CONTROLS out)."""
+MAVLink API (HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION in; HIL_ACTUATOR_CONTROLS out).
+
+The simulator sends the ground truth (HIL_STATE_QUATERNION) at a low default rate; the truth
+estimator (SITL_EST_TRUTH=1) asks for it with every HIL_SENSOR by MAV_CMD_SET_MESSAGE_INTERVAL."""
 import socket
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -19,6 +22,7 @@ class PlantLink:
         self.next_attempt_wall = 0.0
         self.connected_once = False
         self.tap = None             # callable(link_name, "in" | "out", raw bytes): the recorder's copy
+        self.truth_every_cycle = False   # what this connection has asked the simulator for
 
     def fileno(self):
         return self.sock.fileno() if self.sock else -1
@@ -40,6 +44,7 @@ class PlantLink:
         self.sock = sock
         self.encoder = Encoder(self.sysid, 1, AUTOPILOT_TO_PLANT)
         self.decoder = Decoder(PLANT_TO_AUTOPILOT)
+        self.truth_every_cycle = False
         self.log(f"[plant] connected to simulator at {self.address[0]}:{self.address[1]}")
         self.connected_once = True
         return True
@@ -61,7 +66,19 @@ class PlantLink:
 
     def send_actuators(self, time_usec, controls, armed):
         mode = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-        data = self.encoder.pack(mavlink.MAVLink_hil_actuator_controls_message, time_usec, controls, mode, 0)
+        self._send(self.encoder.pack(mavlink.MAVLink_hil_actuator_controls_message, time_usec, controls, mode, 0))
+
+    def want_truth_every_cycle(self, wanted: bool, cycle_s: float):
+        """Ask the simulator for HIL_STATE_QUATERNION with every HIL_SENSOR (or back to its default)."""
+        if wanted == self.truth_every_cycle or self.sock is None:
+            return
+        self.truth_every_cycle = wanted
+        interval_us = cycle_s * 1e6 if wanted else 0.0
+        self._send(self.encoder.pack(mavlink.MAVLink_command_long_message, 0, 0,
+                                     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                     mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, interval_us, 0, 0, 0, 0, 0))
+
+    def _send(self, data):
         if self.tap:
             self.tap("plant", "out", data)
         try:

@@ -102,8 +102,7 @@ class Telemetry:
     def tick(self):
         now = self.ap.clock.sim_s
         if now + 1e-9 < self.next_any_due:
-            self.heartbeat_floor()
-            return
+            return                      # (the wall-clock heartbeat floor is the main loop's housekeeping)
         wall = time.monotonic()
         for mid, interval in self.intervals_s.items():
             if now + 1e-9 >= self.next_due.get(mid, 0.0):
@@ -116,7 +115,6 @@ class Telemetry:
                 if msg is not None:
                     self.ap.broadcast(msg)
         self.next_any_due = min((self.next_due[m] for m in self.intervals_s), default=math.inf)
-        self.heartbeat_floor()
 
     def heartbeat_floor(self):
         """1 Hz of wall time at least: HEARTBEAT, and SYS_STATUS too while the simulator is away (the

@@ -196,6 +196,11 @@ class HeliController:
         self.acc_sp = [0.0, 0.0, 0.0]
 
     # --- entry point --------------------------------------------------------------------------------
+    def wants_setpoint(self):
+        """True when the next update runs the outer loops, the only ones that read the setpoint: the
+        navigator need not run on the inner-loop-only cycles between (reference 7.6: guidance 50-100 Hz)."""
+        return self.cycle + 1 >= self.outer_div or self.mode == "idle" or self._dirty
+
     def update(self, sp, est, dt):
         if self._dirty:
             self._load_params()

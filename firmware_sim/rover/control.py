@@ -92,6 +92,9 @@ class RoverController:
         return math.sqrt(corner * corner + 2 * 0.8 * self.p["RO_DECEL_LIM"] * max(along_to_go, 0.0))
 
     # --- loops ----------------------------------------------------------------------------------
+    def wants_setpoint(self):
+        return True           # every loop runs every cycle (50 Hz)
+
     def update(self, sp: Setpoint, est, dt):
         p = self.p
         yaw = est.euler[2]
