@@ -1,11 +1,11 @@
 """Runs a world in this process with autopilot processes beside it, headless and in lockstep."""
+import atexit
 import cProfile
 import io
 import json
 import math
 import os
 import pstats
-import resource
 import subprocess
 import sys
 import tempfile
@@ -15,6 +15,7 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from bridge import cores  # noqa: E402
 from bridge.ports import ports_for  # noqa: E402
 from bridge.sensors import SensorNoise  # noqa: E402
 from bridge.world import VehicleSpec, World  # noqa: E402
@@ -25,7 +26,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 class Run:
     """One headless run: world + one autopilot (rover or heli) with a preloaded, auto-started mission."""
 
-    def __init__(self, plan, seed=0, noise="default", offset=40, profile=False, listen=(), params=None, kind="rover"):
+    def __init__(self, plan, seed=0, noise="default", offset=40, profile=False, listen=(), params=None, kind="rover",
+                 one_core=True):
         self.tmp = tempfile.mkdtemp(prefix="bench-")
         if params:
             with open(os.path.join(self.tmp, "p.json"), "w") as f:
@@ -48,6 +50,12 @@ class Run:
         if self.listen:
             self.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.ports.gcs_udp}", source_system=250)
         self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
+        atexit.register(self._kill)       # a bench that fails half-way leaves no autopilot behind
+        # As `bridge up --speedup max` does: world and autopilot take turns on one core.
+        self.saved_affinity = cores.available()
+        self.core = cores.choose("auto" if one_core else "all", fast_lockstep=True)
+        cores.pin(self.proc.pid, self.core)
+        cores.pin(0, self.core)
         self.world.wait_for_autopilots(20)
         self.listener = None
         if self.gcs:
@@ -72,9 +80,9 @@ class Run:
             if msg is not None and msg.get_srcSystem() == 1:
                 self.messages.append(msg)
 
-    def run(self, duration_s, profile=False):
+    def run(self, duration_s, profile=False, close=False):
         profiler = cProfile.Profile() if profile else None
-        wall0, cpu0 = time.perf_counter(), time.process_time()
+        wall0, cpu0, child0 = time.perf_counter(), time.process_time(), process_cpu_s(self.proc.pid)
         if profiler:
             profiler.enable()
         self.world.run(duration_s=duration_s)
@@ -82,21 +90,35 @@ class Run:
             profiler.disable()
         self.wall_s = time.perf_counter() - wall0
         self.world_cpu_s = time.process_time() - cpu0
+        self.autopilot_cpu_s = process_cpu_s(self.proc.pid) - child0     # the run only, not its start-up
         self.world_profile = profiler
+        if close:
+            self.close()
         return self
 
     def close(self):
         if self.listener:
             self.stop_listening.set()
             self.listener.join()
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         self.proc.terminate()
         self.proc.wait()
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        self.autopilot_cpu_s = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
         self.world.close()
+        os.sched_setaffinity(0, self.saved_affinity)
         if self.gcs:
             self.gcs.close()
+
+
+    def _kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def process_cpu_s(pid):
+    """User + system CPU seconds a running process has used (Linux /proc)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def top_functions(stats_source, n=8):

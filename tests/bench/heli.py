@@ -197,17 +197,23 @@ def stack_rtf(quick):
     path = os.path.join(tempfile.mkdtemp(prefix="bench-heli-"), "hover.plan")
     write_plan(path, plan)
     sim_s = 30 if quick else 60
-    run = Run(path, seed=0, kind="heli", offset=42).run(sim_s)
-    run.close()
+    runs = [Run(path, seed=0, kind="heli", offset=42).run(sim_s, close=True) for _ in range(3)]
+    run = sorted(runs, key=lambda r: r.wall_s)[1]              # the median of three: the machine is noisy
     rtf_wall = sim_s / run.wall_s
     rtf_cpu = sim_s / (run.world_cpu_s + run.autopilot_cpu_s)
     flew = max(-d for _, _, _, d in run.samples) > 3.0
+    two = Run(path, seed=0, kind="heli", offset=42, one_core=False).run(sim_s)
+    two.close()
     ok = rtf_wall >= 20 and flew
     print(f"  whole stack at --speedup max, loops and plant link at 400 Hz ({sim_s} s: takeoff, hover, land; "
-          f"target >= 20x)")
-    print(f"  {'simulated s per wall s':<44} {rtf_wall:6.1f} x   {verdict(ok)}{'' if flew else ' (did not fly)'}")
+          f"target >= 20x on one core)")
+    print(f"  {'simulated s per wall s, one core':<44} {rtf_wall:6.1f} x   {verdict(ok)}{'' if flew else ' (did not fly)'}"
+          f"  (median of {', '.join(f'{sim_s / r.wall_s:.1f}' for r in runs)})")
     print(f"  {'simulated s per CPU s':<44} {rtf_cpu:6.1f} x   (world {run.world_cpu_s:.2f} s, "
-          f"autopilot {run.autopilot_cpu_s:.2f} s)")
+          f"autopilot {run.autopilot_cpu_s:.2f} s: {1e6 * run.world_cpu_s / (sim_s * 400):.0f} + "
+          f"{1e6 * run.autopilot_cpu_s / (sim_s * 400):.0f} us per 400 Hz cycle)")
+    print(f"  {'simulated s per wall s, kernel placement':<44} {sim_s / two.wall_s:6.1f} x   (two cores: "
+          "each hand-over wakes the other core)")
     prof = Run(path, seed=0, kind="heli", offset=43, profile=True).run(15, profile=True)
     prof.close()
     print("  profile, world process (tottime, top 6):")

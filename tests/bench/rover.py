@@ -31,23 +31,22 @@ def write_course(path, points, speed=2.0, last_stop=True):
 
 
 def cross_track(samples, points):
-    """|distance| of each truth sample to its nearest leg, skipping the first LEG_SKIP_M of each leg."""
+    """Distance of each truth sample to the nearest point of the course (legs as segments), skipping
+    the first LEG_SKIP_M of each leg."""
     legs = list(zip([(0.0, 0.0)] + points[:-1], points))
     errors = []
-    for _, n, e, speed, _ in samples[::8]:
+    for _, n, e, speed, _ in samples:
         if speed < 0.5:
             continue
         best = None
         for (an, ae), (bn, be) in legs:
             ln, le = bn - an, be - ae
             length = math.hypot(ln, le)
-            along = ((n - an) * ln + (e - ae) * le) / length
-            if not 0.0 <= along <= length:
-                continue
-            across = abs(-(n - an) * le + (e - ae) * ln) / length
-            if best is None or across < best[0]:
-                best = (across, along)
-        if best is not None and best[1] > LEG_SKIP_M:
+            along = min(max(((n - an) * ln + (e - ae) * le) / length, 0.0), length)
+            dist = math.hypot(n - (an + ln * along / length), e - (ae + le * along / length))
+            if best is None or dist < best[0]:
+                best = (dist, along)
+        if best[1] > LEG_SKIP_M:
             errors.append(best[0])
     return errors
 
@@ -146,15 +145,21 @@ def bench_realtime(tmp, quick):
     plan = write_course(os.path.join(tmp, "course9.plan"), COURSE_NE)
     sim_s = 40 if quick else 80
     baseline = plant_only_rtf()
-    run = Run(plan, seed=0).run(sim_s)
-    run.close()
+    runs = [Run(plan, seed=0).run(sim_s, close=True) for _ in range(3)]
+    run = sorted(runs, key=lambda r: r.wall_s)[1]              # the median of three: the machine is noisy
     rtf_wall = sim_s / run.wall_s
     rtf_cpu = sim_s / (run.world_cpu_s + run.autopilot_cpu_s)
+    spread = ", ".join(f"{sim_s / r.wall_s:.1f}" for r in runs)
+    two = Run(plan, seed=0, one_core=False).run(sim_s)
+    two.close()
     ok = rtf_wall >= 50
-    print(f"\n[rover] real-time factor, one UGV at --speedup max ({sim_s} s simulated; target >= 50x)")
-    print(f"  {rtf_wall:6.1f} x  simulated s per wall s   {verdict(ok)}")
+    print(f"\n[rover] real-time factor, one UGV at --speedup max ({sim_s} s simulated; target >= 50x on one core)")
+    print(f"  {rtf_wall:6.1f} x  simulated s per wall s, world and autopilot on core {run.core} "
+          f"(median of {spread})   {verdict(ok)}")
     print(f"  {rtf_cpu:6.1f} x  simulated s per CPU s (world {run.world_cpu_s:.2f} s + autopilot "
           f"{run.autopilot_cpu_s:.2f} s)")
+    print(f"  {sim_s / two.wall_s:6.1f} x  simulated s per wall s left to the kernel on two cores "
+          f"({sim_s / (two.world_cpu_s + two.autopilot_cpu_s):.1f} x per CPU s: each hand-over wakes the other core)")
     print(f"  baseline in this run: plant + sensors alone {baseline:.0f} x; full stack / baseline = "
           f"{rtf_wall / baseline:.3f}")
     prof = Run(plan, seed=0, profile=True, offset=41).run(20, profile=True)
