@@ -25,8 +25,8 @@ DIRECTIONS = ("in", "out")
 DIRECTION_CODES = {"in": 0, "out": 1}
 MAX_DATAGRAM = 60000               # below the 65507-byte UDP limit, header included
 MAX_PAYLOAD = 32768                # longer payloads travel as several records
-BATCH_BYTES = 16384                # send when this much is queued ...
-BATCH_AGE_US = 20000               # ... or when the oldest record waited this long (wall clock)
+BATCH_BYTES = 49152                # send when this much is queued ...
+BATCH_AGE_US = 100000              # ... or when the oldest record waited this long (wall clock)
 # Ground truth sample: position NED [m], velocity NED [m/s], attitude quaternion w x y z, battery 0..1.
 TRUTH = struct.Struct("<11d")
 TRUTH_FIELDS = ("north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "qw", "qx", "qy", "qz",

@@ -15,10 +15,13 @@ import sys
 import tempfile
 import time
 
+from bridge import cores
 from bridge.ports import ports_for
 from bridge.sensors import SensorNoise
 from bridge.world import VehicleSpec, World
 from records.session import RunRecording
+
+from .harness import process_cpu_s
 
 NAME = "recording"
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -43,18 +46,23 @@ def timed_run(sim_s, record_dir, offset):
            "--gcs-port", str(ports.gcs_udp), "--param-file", os.path.join(params, "p.json"),
            "--mission", PLAN, "--autostart"] + (["--tap", recording.tap_address] if recording else [])
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
+    # As `bridge up --speedup max` places them: world and autopilot on one core, the recorder free.
+    saved = cores.available()
+    core = cores.choose("auto", fast_lockstep=True)
+    cores.pin(proc.pid, core)
+    cores.pin(0, core)
     result = {}
     try:
         world.wait_for_autopilots(20)
-        wall0, cpu0 = time.perf_counter(), time.process_time()
+        wall0, cpu0, child0 = time.perf_counter(), time.process_time(), process_cpu_s(proc.pid)
         world.run(duration_s=sim_s)
         result["rtf"] = sim_s / (time.perf_counter() - wall0)
         result["world_cpu"] = (time.process_time() - cpu0) / sim_s
+        result["autopilot_cpu"] = (process_cpu_s(proc.pid) - child0) / sim_s
     finally:
-        before = _children_cpu_s()
+        os.sched_setaffinity(0, saved)
         proc.terminate()
         proc.wait()
-        result["autopilot_cpu"] = (_children_cpu_s() - before) / sim_s     # whole process life, start-up too
         world.close()
         shutil.rmtree(params, ignore_errors=True)
     if recording:
@@ -94,7 +102,7 @@ def run(quick=False):
     print(f"  slowdown {slowdown * 100:5.1f} %   {'ok' if ok else 'MISSED'}")
     print(f"  CPU s per simulated s (medians): world {med(plain, 'world_cpu'):.4f} -> {med(recorded, 'world_cpu'):.4f}, "
           f"autopilot {med(plain, 'autopilot_cpu'):.4f} -> {med(recorded, 'autopilot_cpu'):.4f}, "
-          f"recorder process {med(recorded, 'recorder_cpu'):.4f} (on the core lockstep leaves idle)")
+          f"recorder process {med(recorded, 'recorder_cpu'):.4f} (not pinned)")
     last = recorded[-1]
     print(f"  last recorded run: {last['frames']} frames, {last['truth']} truth samples, "
           f"{last['bytes'] / 1e6:.2f} MB on disk; taps dropped by the world {last['dropped']}, "
