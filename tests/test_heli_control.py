@@ -133,8 +133,9 @@ def take_off(sim, alt_m=HOVER_ALT_M, hold_s=4.0, log=None):
     return target
 
 
-def hover_errors(sim, target, seconds, sp=None):
-    """Horizontal truth error, horizontal estimate-vs-target error, altitude error, every 10th step."""
+def hover_errors(sim, target, seconds, sp=None, gps_error=None):
+    """Horizontal truth error, horizontal estimate-vs-target error, altitude error, every 10th step
+    (and, into gps_error, the GPS's own correlated horizontal error at the same moments)."""
     sp = sp or Setpoint("trajectory", target_ned=target, yaw_rad=0.0)
     h, own, v = [], [], []
     count = [0]
@@ -146,6 +147,8 @@ def hover_errors(sim, target, seconds, sp=None):
             h.append(math.hypot(p[0] - target[0], p[1] - target[1]))
             own.append(math.hypot(s.est.pos[0] - target[0], s.est.pos[1] - target[1]))
             v.append(p[2] - target[2])
+            if gps_error is not None:
+                gps_error.append(math.hypot(*s.sensors.gps_markov[:2]))
     sim.run(sp, seconds, each)
     return h, own, v
 

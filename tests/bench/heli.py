@@ -5,6 +5,7 @@ Estimator + HeliController at 400 Hz, no sockets), over many seeds: mean and 95t
 Also the speed of that closed loop against the plant alone, and the cost of one controller update.
 """
 import copy
+import dataclasses
 import math
 import os
 import statistics
@@ -60,10 +61,20 @@ def fly_seed(seed, quick):
         calls[0] += 1
         return result
     s.ctl.update = timed
-    h, own, v = hover_errors(s, target, hover_s)
+    gps_error = []
+    h, own, v = hover_errors(s, target, hover_s, gps_error=gps_error)
     out["hover_rms"], out["hover_max"], out["hover_own"], out["hover_alt"] = rms(h), max(h), rms(own), rms(v)
+    out["hover_gps"] = rms(gps_error)
     out["update_us"] = cost[0] / calls[0] * 1e6
     out["hover_col"] = s.ctl.hover_collective
+    # H5 with an error-free GPS (the reference's "truth GPS: <= 0.1 m RMS"); IMU, baro, mag as before
+    s = copy.deepcopy(sim)
+    s.sensors.noise = dataclasses.replace(s.sensors.noise, gps_markov_sigma_m=0.0, gps_white_m=0.0,
+                                          gps_vel_noise_m_s=0.0)
+    s.sensors.gps_markov = [0.0, 0.0, 0.0]
+    s.run(Setpoint("trajectory", target_ned=target, yaw_rad=0.0), 8.0)       # the estimate settles
+    h, _, _ = hover_errors(s, target, hover_s)
+    out["hover_truth_gps_rms"] = rms(h)
     # H6: 5 m/s mean wind + light Dryden
     s = copy.deepcopy(sim)
     s.plant.wind = Wind(5.0, 270.0, "light", seed=seed + 100, profile="uniform")
@@ -142,7 +153,9 @@ def run(quick=False):
     print("  H5 hover, still air (truth error: includes the GPS's 0.3 m Gauss-Markov error and estimator drift)")
     failures += line("horizontal RMS", col("hover_rms"), "m", 0.3)
     failures += line("horizontal max", col("hover_max"), "m", 0.8)
+    line("the GPS's own correlated error, same moments, RMS", col("hover_gps"), "m")
     line("controller's own error (estimate vs target) RMS", col("hover_own"), "m")
+    failures += line("horizontal RMS with an error-free GPS", col("hover_truth_gps_rms"), "m", 0.1)
     line("altitude RMS", col("hover_alt"), "m")
     line("learned H_COL_HOVER (trim 0.4637)", col("hover_col"), "", fmt="{:.4f}")
     print("  H6 hover, 5 m/s wind + light Dryden")
