@@ -72,7 +72,7 @@ def fly_seed(seed, quick):
     s.sensors.noise = dataclasses.replace(s.sensors.noise, gps_markov_sigma_m=0.0, gps_white_m=0.0,
                                           gps_vel_noise_m_s=0.0)
     s.sensors.gps_markov = [0.0, 0.0, 0.0]
-    s.run(Setpoint("trajectory", target_ned=target, yaw_rad=0.0), 8.0)       # the estimate settles
+    s.run(Setpoint("trajectory", target_ned=target, yaw_rad=0.0), 15.0)      # the estimate settles
     h, _, _ = hover_errors(s, target, hover_s)
     out["hover_truth_gps_rms"] = rms(h)
     # H6: 5 m/s mean wind + light Dryden
