@@ -1,6 +1,7 @@
 """The world's end of the plant link, driven by a hand-written autopilot over a real TCP socket:
 the lockstep exchange rate, the ground truth's default rate and SET_MESSAGE_INTERVAL for it, and
 COMMAND_ACK for commands on the link (DESIGN section 3)."""
+import contextlib
 import math
 import os
 import socket
@@ -53,14 +54,21 @@ class FakeAutopilot:
         self.send(mavlink.MAVLink_command_long_message(0, 0, command, 0, *params))
 
 
-def run_world(kind, offset):
+@contextlib.contextmanager
+def running_world(kind, offset):
+    """A world at --speedup max in a thread of this process, until the block ends: (world, port)."""
     port = ports_for(0, offset).plant_tcp
     world = World([VehicleSpec(kind, port)], speedup=math.inf, log=lambda text: None)
     stop = threading.Event()
     thread = threading.Thread(target=lambda: (world.wait_for_autopilots(10),
                                               world.run(should_stop=stop.is_set)), daemon=True)
     thread.start()
-    return world, port, stop, thread
+    try:
+        yield world, port
+    finally:
+        stop.set()
+        thread.join(10)
+        world.close()
 
 
 def truth_per_cycle(cycles):
@@ -68,8 +76,7 @@ def truth_per_cycle(cycles):
 
 
 def test_heli_truth_rate_default_and_on_request():
-    world, port, stop, thread = run_world("heli", 61)
-    try:
+    with running_world("heli", 61) as (world, port):
         ap = FakeAutopilot(port)
         cycles = ap.cycles(400)                          # one simulated second at 400 Hz
         steps = [b - a for (a, _), (b, _) in zip(cycles, cycles[1:])]
@@ -87,15 +94,10 @@ def test_heli_truth_rate_default_and_on_request():
         ap.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, HIL_STATE_QUATERNION, 0)
         ap.cycles(40)
         assert abs(truth_per_cycle(ap.cycles(400)) * 400 - TRUTH_DEFAULT_RATE_HZ) <= 1
-    finally:
-        stop.set()
-        thread.join(10)
-        world.close()
 
 
 def test_commands_on_the_plant_link_are_answered():
-    world, port, stop, thread = run_world("heli", 62)
-    try:
+    with running_world("heli", 62) as (world, port):
         ap = FakeAutopilot(port)
         ap.cycles(5)
         results = []
@@ -113,15 +115,10 @@ def test_commands_on_the_plant_link_are_answered():
                            (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_RESULT_DENIED),
                            (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_UNSUPPORTED)]
         assert abs(truth_per_cycle(ap.cycles(400)) * 400 - TRUTH_DEFAULT_RATE_HZ) <= 1, "rate unchanged"
-    finally:
-        stop.set()
-        thread.join(10)
-        world.close()
 
 
 def test_rover_world_steps_at_its_sensor_rate_with_truth_every_cycle():
-    world, port, stop, thread = run_world("rover", 63)
-    try:
+    with running_world("rover", 63) as (world, port):
         assert world.rate_hz == 50.0
         ap = FakeAutopilot(port)
         t0 = time.monotonic()
@@ -130,7 +127,3 @@ def test_rover_world_steps_at_its_sensor_rate_with_truth_every_cycle():
         assert {b - a for (a, _), (b, _) in zip(cycles, cycles[1:])} == {20000}
         assert truth_per_cycle(cycles) == 1.0                  # 50 Hz: the default rate
         assert world.slots[0].plant.speed_m_s > 0.5, "the plant moved under the held controls"
-    finally:
-        stop.set()
-        thread.join(10)
-        world.close()

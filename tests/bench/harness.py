@@ -51,11 +51,7 @@ class Run:
             self.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.ports.gcs_udp}", source_system=250)
         self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
         atexit.register(self._kill)       # a bench that fails half-way leaves no autopilot behind
-        # As `bridge up --speedup max` does: world and autopilot take turns on one core.
-        self.saved_affinity = cores.available()
-        self.core = cores.choose("auto" if one_core else "all", fast_lockstep=True)
-        cores.pin(self.proc.pid, self.core)
-        cores.pin(0, self.core)
+        self.saved_affinity, self.core = pin_like_bridge_up(self.proc.pid, one_core)
         self.world.wait_for_autopilots(20)
         self.listener = None
         if self.gcs:
@@ -112,6 +108,22 @@ class Run:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
+
+
+def pin_like_bridge_up(autopilot_pid, one_core=True):
+    """As `bridge up --speedup max` places them: this process (the world) and the autopilot take
+    turns on one core. Returns (this process's previous affinity, the core or None)."""
+    saved = cores.available()
+    core = cores.choose("auto" if one_core else "all", fast_lockstep=True)
+    cores.pin(autopilot_pid, core)
+    cores.pin(0, core)
+    return saved, core
+
+
+def median_of_three(make_run, sim_s):
+    """(the median run by wall time, all three): the machine is noisy."""
+    runs = [make_run().run(sim_s, close=True) for _ in range(3)]
+    return sorted(runs, key=lambda r: r.wall_s)[1], runs
 
 
 def process_cpu_s(pid):

@@ -201,7 +201,7 @@ def stack_rtf(quick):
     from geodesy import LocalFrame
     from missions.formats import Plan, PlanItem, write_plan
 
-    from .harness import Run, top_functions
+    from .harness import Run, median_of_three, top_functions
     home = (39.6766, -104.9619, 1640.0)
     lat, lon, _ = LocalFrame(*home).to_geodetic(0.0, 0.0, 0.0)
     plan = Plan(items=[PlanItem(22, 3, [0, 0, 0, math.nan, lat, lon, 5.0]),
@@ -210,8 +210,7 @@ def stack_rtf(quick):
     path = os.path.join(tempfile.mkdtemp(prefix="bench-heli-"), "hover.plan")
     write_plan(path, plan)
     sim_s = 30 if quick else 60
-    runs = [Run(path, seed=0, kind="heli", offset=42).run(sim_s, close=True) for _ in range(3)]
-    run = sorted(runs, key=lambda r: r.wall_s)[1]              # the median of three: the machine is noisy
+    run, runs = median_of_three(lambda: Run(path, seed=0, kind="heli", offset=42), sim_s)
     rtf_wall = sim_s / run.wall_s
     rtf_cpu = sim_s / (run.world_cpu_s + run.autopilot_cpu_s)
     flew = max(-d for _, _, _, d in run.samples) > 3.0

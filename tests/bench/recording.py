@@ -15,13 +15,12 @@ import sys
 import tempfile
 import time
 
-from bridge import cores
 from bridge.ports import ports_for
 from bridge.sensors import SensorNoise
 from bridge.world import VehicleSpec, World
 from records.session import RunRecording
 
-from .harness import process_cpu_s
+from .harness import pin_like_bridge_up, process_cpu_s
 
 NAME = "recording"
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -46,11 +45,7 @@ def timed_run(sim_s, record_dir, offset):
            "--gcs-port", str(ports.gcs_udp), "--param-file", os.path.join(params, "p.json"),
            "--mission", PLAN, "--autostart"] + (["--tap", recording.tap_address] if recording else [])
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
-    # As `bridge up --speedup max` places them: world and autopilot on one core, the recorder free.
-    saved = cores.available()
-    core = cores.choose("auto", fast_lockstep=True)
-    cores.pin(proc.pid, core)
-    cores.pin(0, core)
+    saved, _ = pin_like_bridge_up(proc.pid)          # the recorder, started before, stays free
     result = {}
     try:
         world.wait_for_autopilots(20)

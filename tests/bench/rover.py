@@ -12,7 +12,7 @@ from geodesy import LocalFrame
 from missions.formats import Plan, PlanItem, write_plan
 from pymavlink.dialects.v20 import common as mavlink
 
-from .harness import Run, top_functions
+from .harness import Run, median_of_three, top_functions
 
 NAME = "rover"
 HOME = (39.6766, -104.9619, 1640.0)
@@ -145,8 +145,7 @@ def bench_realtime(tmp, quick):
     plan = write_course(os.path.join(tmp, "course9.plan"), COURSE_NE)
     sim_s = 40 if quick else 80
     baseline = plant_only_rtf()
-    runs = [Run(plan, seed=0).run(sim_s, close=True) for _ in range(3)]
-    run = sorted(runs, key=lambda r: r.wall_s)[1]              # the median of three: the machine is noisy
+    run, runs = median_of_three(lambda: Run(plan, seed=0), sim_s)
     rtf_wall = sim_s / run.wall_s
     rtf_cpu = sim_s / (run.world_cpu_s + run.autopilot_cpu_s)
     spread = ", ".join(f"{sim_s / r.wall_s:.1f}" for r in runs)
