@@ -12,6 +12,8 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m bridge.plants.heli_physics
+	$(PY) -m firmware_sim.kernels
 	touch $(STAMP)
 
 # The cell-tower maintenance mission (UGV + helicopter) on the internal plant, flown as fast as

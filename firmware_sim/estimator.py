@@ -14,10 +14,8 @@
 import math
 from collections import deque
 
+from .attitude_filter import GRAVITY, mag_yaw, mahony_step, warm_up_attitude_filter
 from .frames import LocalFrame, quat_to_euler
-
-GRAVITY = 9.80665
-MAG_DECLINATION_RAD = math.radians(7.6)     # Denver; the bridge's field model uses the same
 GPS_DELAY_S = 0.1
 
 
@@ -48,6 +46,7 @@ class Estimator:
         self.gps_blocked = False        # failure injection: the GPS driver reports nothing
         self.kin_accel = [0.0, 0.0, 0.0]   # NED acceleration from successive GPS velocities
         self.last_gps_vel = None            # (time, vel) of the previous fix
+        warm_up_attitude_filter()          # compile (or load) now, not inside a cycle
 
     # --- attitude --------------------------------------------------------------------------------
     def _attitude(self, gyro, accel, mag, dt):
@@ -55,50 +54,20 @@ class Estimator:
             self._align(accel, mag)
             self.init_samples += 1
             return
-        w, x, y, z = self.q
-        ex = ey = ez = 0.0
-        norm_a = math.sqrt(accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2)
-        if 0.5 * GRAVITY < norm_a < 1.5 * GRAVITY:
-            # Predicted direction of -(specific force) = g - a_kinematic, NED, rotated into body.
-            gn, ge, gd = -self.kin_accel[0], -self.kin_accel[1], GRAVITY - self.kin_accel[2]
-            gnorm = math.sqrt(gn * gn + ge * ge + gd * gd)
-            gn, ge, gd = gn / gnorm, ge / gnorm, gd / gnorm
-            vx = (1 - 2 * (y * y + z * z)) * gn + 2 * (x * y + w * z) * ge + 2 * (x * z - w * y) * gd
-            vy = 2 * (x * y - w * z) * gn + (1 - 2 * (x * x + z * z)) * ge + 2 * (y * z + w * x) * gd
-            vz = 2 * (x * z + w * y) * gn + 2 * (y * z - w * x) * ge + (1 - 2 * (x * x + y * y)) * gd
-            ax, ay, az = (-accel[0] / norm_a, -accel[1] / norm_a, -accel[2] / norm_a)
-            ex, ey, ez = ay * vz - az * vy, az * vx - ax * vz, ax * vy - ay * vx
-        yaw_mag = self._mag_yaw(mag)
-        if yaw_mag is not None:
-            yaw_err = math.atan2(math.sin(yaw_mag - self.euler[2]), math.cos(yaw_mag - self.euler[2]))
-            # Yaw error about NED down, expressed in body axes (third row of R).
-            w_mag = self.params["ATT_W_MAG"] / max(self.params["ATT_W_ACC"], 1e-3)
-            ex += 2 * (x * z - w * y) * yaw_err * w_mag
-            ey += 2 * (y * z + w * x) * yaw_err * w_mag
-            ez += (w * w - x * x - y * y + z * z) * yaw_err * w_mag
-        kp, ki = self.params["ATT_W_ACC"], self.params["ATT_W_GYRO_BIAS"]
-        bias = self.gyro_bias
-        bias[0] -= ki * ex * dt
-        bias[1] -= ki * ey * dt
-        bias[2] -= ki * ez * dt
-        self.omega = [gyro[0] - bias[0], gyro[1] - bias[1], gyro[2] - bias[2]]
-        gx, gy, gz = self.omega[0] + kp * ex, self.omega[1] + kp * ey, self.omega[2] + kp * ez
-        hdt = 0.5 * dt
-        w, x, y, z = (w + hdt * (-x * gx - y * gy - z * gz), x + hdt * (w * gx + y * gz - z * gy),
-                      y + hdt * (w * gy - x * gz + z * gx), z + hdt * (w * gz + x * gy - y * gx))
-        n = math.sqrt(w * w + x * x + y * y + z * z)
-        self.q = [w / n, x / n, y / n, z / n]
-        self.euler = quat_to_euler(self.q)
+        params = self.params
+        kp, ki = params["ATT_W_ACC"], params["ATT_W_GYRO_BIAS"]
+        w_mag = params["ATT_W_MAG"] / max(kp, 1e-3)
+        (w, x, y, z, b0, b1, b2, p, q, r, roll, pitch, yaw) = mahony_step(
+            *self.q, *self.gyro_bias, *self.euler, *gyro, *accel, *mag, *self.kin_accel, kp, ki, w_mag, dt)
+        self.q = [w, x, y, z]
+        self.gyro_bias = [b0, b1, b2]
+        self.omega = [p, q, r]
+        self.euler = (roll, pitch, yaw)
         self.attitude_ok = True
 
     def _mag_yaw(self, mag):
-        roll, pitch, _ = self.euler
-        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-        mx = mag[0] * cp + mag[1] * sr * sp + mag[2] * cr * sp
-        my = mag[1] * cr - mag[2] * sr
-        if mx * mx + my * my < 1e-6:
-            return None
-        return math.atan2(-my, mx) + MAG_DECLINATION_RAD
+        heading, valid = mag_yaw(*mag, self.euler[0], self.euler[1])
+        return heading if valid else None
 
     def _align(self, accel, mag):
         roll = math.atan2(-accel[1], -accel[2])

@@ -18,6 +18,7 @@ from firmware_sim import heli
 from firmware_sim.estimator import Estimator
 from firmware_sim.frames import quat_to_euler
 from firmware_sim.heli import HELI_PARAMS, HeliController
+from firmware_sim.heli import inner_loop
 from firmware_sim.params import ParamStore
 from firmware_sim.setpoint import Setpoint
 from geodesy import LocalFrame
@@ -425,7 +426,7 @@ def test_idle_reset_and_ground_outputs():
     assert not ctl.spooled and ctl.landed and ctl.run_time_s == 0.0
     assert params.set("MC_ROLLRATE_FF", 0.2) is None                 # a PARAM_SET reaches the loop
     ctl.update(Setpoint("ground"), est, DT)
-    assert ctl.k_rate[0][3] == 0.2
+    assert ctl.gains[inner_loop.G_RATE_PID + 3] == 0.2                # roll-rate FF in the compiled loop's gains
 
 
 def test_param_table_and_mission_items():

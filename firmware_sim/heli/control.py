@@ -1,5 +1,5 @@
 """Single-rotor helicopter control: the ArduPilot-TradHeli / PX4-multicopter cascade (reference
-vehicle-dynamics.md 2.2, 7.1, 7.2, 7.6), written for a 400 Hz pure-Python loop.
+vehicle-dynamics.md 2.2, 7.1, 7.2, 7.6), at 400 Hz; the inner loops are compiled (inner_loop.py).
 
   position P -> velocity PID (+ velocity and acceleration feed-forward) -> acceleration
     -> lean angles (tilt limit, hover roll trim)                          } outer, every H_OUTER_DIV
@@ -33,6 +33,7 @@ altitude loop keeps flying the setpoint in both.
 import math
 
 from ..setpoint import Setpoint
+from . import inner_loop
 
 GRAVITY = 9.80665
 DEG = math.pi / 180.0
@@ -62,19 +63,6 @@ def _axis(vec, i):
 
 def _wrap(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def _sqrt_rate(err, k, accel):
-    """ArduPilot-style square-root controller: rate toward err, linear (gain k) near zero and
-    limited so that the target can still stop at accel."""
-    if accel <= 0.0:
-        return k * err
-    linear = accel / (k * k)
-    if err > linear:
-        return _sqrt(2.0 * accel * (err - 0.5 * linear))
-    if err < -linear:
-        return -_sqrt(2.0 * accel * (-err - 0.5 * linear))
-    return k * err
 
 
 class SaturationFlags:
@@ -108,6 +96,7 @@ class HeliController:
         self.attitude_setpoint_override = None
         self.hover_collective = float(self.p["H_COL_HOVER"])
         self.reset()
+        inner_loop.warm_up()
 
     # --- parameters ---------------------------------------------------------------------------------
     def _param_changed(self, name, value):
@@ -123,21 +112,8 @@ class HeliController:
         p = self.p
         self._dirty = False
         self._dt_last = None
-        self.k_rate = ((p["MC_ROLLRATE_P"], p["MC_ROLLRATE_I"], p["MC_ROLLRATE_D"], p["MC_ROLLRATE_FF"], p["MC_RR_INT_LIM"]),
-                       (p["MC_PITCHRATE_P"], p["MC_PITCHRATE_I"], p["MC_PITCHRATE_D"], p["MC_PITCHRATE_FF"], p["MC_PR_INT_LIM"]),
-                       (p["MC_YAWRATE_P"], p["MC_YAWRATE_I"], p["MC_YAWRATE_D"], p["MC_YAWRATE_FF"], p["MC_YR_INT_LIM"]))
-        self.rate_max = (p["MC_ROLLRATE_MAX"] * DEG, p["MC_PITCHRATE_MAX"] * DEG, p["MC_YAWRATE_MAX"] * DEG)
-        self.k_att = (p["MC_ROLL_P"], p["MC_PITCH_P"], p["MC_YAW_P"])
+        self.gains = inner_loop.gains_from_params(p, DEG)
         self.d_cutoff_hz = p["MC_DTERM_CUTOFF"]
-        w = 2.0 * math.pi * p["H_RAT_REF_HZ"]
-        self.ref_w2, self.ref_2zw = w * w, 2.0 * w          # critically damped
-        w_r, w_p = 2.0 * math.pi * p["H_RLL_FB_HZ"], 2.0 * math.pi * p["H_PIT_FB_HZ"]
-        self.ff_c1 = (2.0 * p["H_RLL_FB_ZETA"] / w_r, 2.0 * p["H_PIT_FB_ZETA"] / w_p, p["H_YAW_TAU"])
-        self.ff_c2 = (1.0 / (w_r * w_r), 1.0 / (w_p * w_p), 0.0)
-        self.input_tc = p["ATC_INPUT_TC"]
-        self.i_freeze_rate = p["H_RAT_I_FRZ"] * DEG
-        self.accel_max = (p["ATC_ACCEL_R_MAX"] * DEG, p["ATC_ACCEL_P_MAX"] * DEG, p["ATC_ACCEL_Y_MAX"] * DEG)
-        self.yaw_rate_auto = p["MPC_YAWRAUTO_MAX"] * DEG
         self.roll_trim = p["ATC_HOVR_ROL_TRM"] * DEG
         self.k_xy = p["MPC_XY_P"]
         self.k_vxy = (p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_D_ACC"], p["MPC_XY_VEL_I_LIM"])
@@ -150,10 +126,9 @@ class HeliController:
         self.land_speed, self.land_crawl, self.land_slow_alt = p["MPC_LAND_SPEED"], p["MPC_LAND_CRWL"], p["H_LAND_SLOW_ALT"]
         self.hover_learn, self.hover_tc = int(p["H_HOVER_LEARN"]), p["H_HOVER_TC"]
         self.col_zero, self.col_min, self.col_max = p["H_COL_ZERO_THRST"], p["H_COL_MIN"], p["H_COL_MAX"]
-        self.col_land_min, self.col_slew = p["H_COL_LAND_MIN"], p["H_COL_SLEW"]
-        self.col2yaw, self.yaw_trim = p["H_COL2YAW"], p["H_YAW_TRIM"]
+        self.col_land_min = p["H_COL_LAND_MIN"]
         self.rsc_setpoint, self.runup_time = p["H_RSC_SETPOINT"], p["H_RUNUP_TIME"]
-        self.i_leak, self.tkoff_hgt = p["H_RAT_I_LEAK"], p["H_TKOFF_HGT"]
+        self.tkoff_hgt = p["H_TKOFF_HGT"]
         self.land_vz, self.land_col_frac, self.land_det_t = p["H_LAND_VZ"], p["H_LAND_COL_FRAC"], p["H_LAND_DET_T"]
         self.land_col_rate = p["H_LAND_COL_RATE"]
         self.outer_div = max(1, int(p["H_OUTER_DIV"]))
@@ -165,14 +140,7 @@ class HeliController:
         self.spooled = False
         self.run_time_s = 0.0
         self.saturated.clear()
-        self.rate_int = [0.0, 0.0, 0.0]
-        self.rate_d = [0.0, 0.0, 0.0]          # filtered derivative of the measured rates
-        self.rate_prev = None
-        self.rate_sp = [0.0, 0.0, 0.0]
-        self.rate_ref = [0.0, 0.0, 0.0]        # reference-model state: rate and its derivative
-        self.rate_refd = [0.0, 0.0, 0.0]
-        self.shaped = None                     # [roll, pitch, yaw] of the shaped attitude target
-        self.shaped_rate = [0.0, 0.0, 0.0]     # its Euler-angle rates
+        self.inner = inner_loop.new_state()    # shaping, reference model, rate PID (inner_loop.S_*)
         self.att_des = [0.0, 0.0, 0.0]         # outer loops' attitude target (roll, pitch, yaw)
         self.yaw_rate_ff = 0.0
         self.vel_int = [0.0, 0.0]
@@ -208,7 +176,7 @@ class HeliController:
             dt = 0.0025
         if dt != self._dt_last:
             self._dt_last = dt
-            self.dterm_gain = dt / (dt + 1.0 / (2.0 * math.pi * self.d_cutoff_hz))
+            self.gains[inner_loop.G_DTERM] = dt / (dt + 1.0 / (2.0 * math.pi * self.d_cutoff_hz))
         out = self.outputs
         kind = getattr(sp, "kind", None)
         if kind not in ("ground", "trajectory", "land"):
@@ -485,224 +453,37 @@ class HeliController:
 
     # --- inner loops (every cycle) ------------------------------------------------------------------
     def _inner(self, est, dt):
-        out = self.outputs
-        sat = self.saturated
-        # Collective slew (the servo is slower still; this keeps the tail feed-forward in step).
-        col = self.collective
-        step = self.col_slew * dt
-        target = self.collective_cmd
-        col = target if abs(target - col) <= step else (col + step if target > col else col - step)
+        """The 400 Hz loops (inner_loop.py): attitude target -> rates -> cyclic, tail, collective."""
+        override = self.rate_setpoint_override
+        if override is None:
+            rp = rq = rr = 0.0
+        else:
+            rp, rq, rr = _finite(override[0], 0.0), _finite(override[1], 0.0), _finite(override[2], 0.0)
+        s = self.inner
+        u_lat, u_lon, u_ped, col, nan_seen = inner_loop.inner_step(
+            s, self.gains, self.collective, self.collective_cmd, self.landed or self.land_maybe, self.spooled,
+            *est.omega, *est.euler, *est.q, *self.att_des, self.yaw_rate_ff, override is not None, rp, rq, rr, dt)
         self.collective = col
-        on_ground = self.landed or self.land_maybe
-        omega = est.omega
-        wp, wq, wr = omega[0], omega[1], omega[2]
-        rate_override = self.rate_setpoint_override
-        att = self.att_des
-        shaped = self.shaped
-        euler = est.euler
-        if shaped is None:
-            shaped = self.shaped = [euler[0], euler[1], euler[2]]
-        srate = self.shaped_rate
-        if rate_override is not None:
-            rp = _finite(rate_override[0], 0.0)
-            rq = _finite(rate_override[1], 0.0)
-            rr = _finite(rate_override[2], 0.0)
-            # the shaped target follows the vehicle so releasing the override is bumpless
-            shaped[0], shaped[1], shaped[2] = euler[0], euler[1], euler[2]
-            srate[0] = srate[1] = srate[2] = 0.0
-        else:
-            # ---- input shaping of the attitude target (roll, pitch, yaw) ------------------------------
-            k = 1.0 / self.input_tc
-            acc_r, acc_p, acc_y = self.accel_max
-            rmax = self.rate_max
-            # roll
-            want = _sqrt_rate(att[0] - shaped[0], k, acc_r)
-            lim = rmax[0]
-            want = lim if want > lim else (-lim if want < -lim else want)
-            if acc_r > 0.0:
-                dv = acc_r * dt
-                r = srate[0]
-                want = r + dv if want > r + dv else (r - dv if want < r - dv else want)
-            sacc_r = (want - srate[0]) / dt
-            srate[0] = want
-            shaped[0] += want * dt
-            # pitch
-            want = _sqrt_rate(att[1] - shaped[1], k, acc_p)
-            lim = rmax[1]
-            want = lim if want > lim else (-lim if want < -lim else want)
-            if acc_p > 0.0:
-                dv = acc_p * dt
-                r = srate[1]
-                want = r + dv if want > r + dv else (r - dv if want < r - dv else want)
-            sacc_p = (want - srate[1]) / dt
-            srate[1] = want
-            shaped[1] += want * dt
-            # yaw (wrapped), limited to the auto yaw rate plus the feed-forward
-            yaw_ff = self.yaw_rate_ff
-            want = _sqrt_rate(_wrap(att[2] - shaped[2]), k, acc_y) + yaw_ff
-            lim = self.yaw_rate_auto + abs(yaw_ff)
-            want = lim if want > lim else (-lim if want < -lim else want)
-            if acc_y > 0.0:
-                dv = acc_y * dt
-                r = srate[2]
-                want = r + dv if want > r + dv else (r - dv if want < r - dv else want)
-            sacc_y = (want - srate[2]) / dt
-            srate[2] = want
-            shaped[2] = _wrap(shaped[2] + want * dt)
-            # ---- quaternion attitude error -> body rates -----------------------------------------------
-            hr, hp, hy = 0.5 * shaped[0], 0.5 * shaped[1], 0.5 * shaped[2]
-            cr, sr, cp, sp_, cy, sy = _cos(hr), _sin(hr), _cos(hp), _sin(hp), _cos(hy), _sin(hy)
-            tw = cr * cp * cy + sr * sp_ * sy
-            tx = sr * cp * cy - cr * sp_ * sy
-            ty = cr * sp_ * cy + sr * cp * sy
-            tz = cr * cp * sy - sr * sp_ * cy
-            qw, qx, qy, qz = est.q
-            # e = conj(q) * q_target: the rotation from the body to the target, in body axes
-            ew = qw * tw + qx * tx + qy * ty + qz * tz
-            ex = qw * tx - qx * tw - qy * tz + qz * ty
-            ey = qw * ty + qx * tz - qy * tw - qz * tx
-            ez = qw * tz - qx * ty + qy * tx - qz * tw
-            if ew < 0.0:
-                ex, ey, ez = -ex, -ey, -ez
-            kr, kpi, kyw = self.k_att
-            # Euler-rate feed-forward of the shaped target, in body axes (at the target attitude).
-            phi, theta = shaped[0], shaped[1]
-            sphi, cphi = _sin(phi), _cos(phi)
-            sth, cth = _sin(theta), _cos(theta)
-            dphi, dth, dpsi = srate[0], srate[1], srate[2]
-            rp = 2.0 * kr * ex + dphi - sth * dpsi
-            rq = 2.0 * kpi * ey + cphi * dth + sphi * cth * dpsi
-            rr = 2.0 * kyw * ez - sphi * dth + cphi * cth * dpsi
-        # ---- body-rate PID + feed-forward -------------------------------------------------------------
-        rmax = self.rate_max
-        rp = rmax[0] if rp > rmax[0] else (-rmax[0] if rp < -rmax[0] else rp)
-        rq = rmax[1] if rq > rmax[1] else (-rmax[1] if rq < -rmax[1] else rq)
-        rr = rmax[2] if rr > rmax[2] else (-rmax[2] if rr < -rmax[2] else rr)
-        ref, refd = self.rate_ref, self.rate_refd
-        if rate_override is None:
-            # The shaped attitude target is already smooth (acceleration-limited): its rate goes to
-            # the rate loop directly, with the flap lag compensated by the shaped acceleration.
-            c1 = self.ff_c1
-            ff_p = rp + c1[0] * sacc_r
-            ff_q = rq + c1[1] * sacc_p
-            ff_r = rr + c1[2] * sacc_y
-            ref[0], ref[1], ref[2] = rp, rq, rr            # bumpless hand-over to a rate override
-            refd[0] = refd[1] = refd[2] = 0.0
-        else:
-            # Reference model: a rate step passes a critically damped 2nd-order filter, and the
-            # feed-forward inverts the flap-body mode (p''/w^2 + 2 zeta p'/w + p = FF^-1 u): a raw
-            # step through FF alone rings that lightly damped mode (zeta ~0.25), ~50 % overshoot.
-            ff_p, ff_q, ff_r, rp, rq, rr = self._reference(rp, rq, rr, dt)
-        rsp = self.rate_sp
-        rsp[0], rsp[1], rsp[2] = rp, rq, rr
-        prev = self.rate_prev
-        dflt = self.rate_d
-        if prev is not None:
-            a = self.dterm_gain
-            inv_dt = 1.0 / dt
-            dflt[0] += a * ((wp - prev[0]) * inv_dt - dflt[0])
-            dflt[1] += a * ((wq - prev[1]) * inv_dt - dflt[1])
-            dflt[2] += a * ((wr - prev[2]) * inv_dt - dflt[2])
-        self.rate_prev = (wp, wq, wr)
-        integ = self.rate_int
-        kroll, kpitch, kyaw = self.k_rate
-        leak = 1.0 - min(self.i_leak * dt, 1.0)
-        # While the shaped attitude target moves, its feed-forward does the work; integrating the
-        # transient lag as well would wind the integrator up and overshoot the new attitude.
-        frz = self.i_freeze_rate
-        # roll -> lateral cyclic
-        e = rp - wp
-        kp, ki, kd, kff, ilim = kroll
-        if on_ground:
-            integ[0] *= leak
-        elif not (sat.roll > 0 and e > 0.0 or sat.roll < 0 and e < 0.0 or -frz > srate[0] or srate[0] > frz):
-            i = integ[0] + ki * e * dt
-            integ[0] = ilim if i > ilim else (-ilim if i < -ilim else i)
-        u_lat = kff * ff_p + kp * e + integ[0] - kd * dflt[0]
-        # pitch -> longitudinal cyclic
-        e = rq - wq
-        kp, ki, kd, kff, ilim = kpitch
-        if on_ground:
-            integ[1] *= leak
-        elif not (sat.pitch > 0 and e > 0.0 or sat.pitch < 0 and e < 0.0 or -frz > srate[1] or srate[1] > frz):
-            i = integ[1] + ki * e * dt
-            integ[1] = ilim if i > ilim else (-ilim if i < -ilim else i)
-        u_lon = kff * ff_q + kp * e + integ[1] - kd * dflt[1]
-        # yaw -> tail rotor, with the collective-to-yaw (torque) feed-forward
-        e = rr - wr
-        kp, ki, kd, kff, ilim = kyaw
-        if on_ground or not self.spooled:
-            integ[2] *= leak
-        elif not (sat.yaw > 0 and e > 0.0 or sat.yaw < 0 and e < 0.0):
-            i = integ[2] + ki * e * dt
-            integ[2] = ilim if i > ilim else (-ilim if i < -ilim else i)
-        dc = col - self.col_zero
-        if dc < 0.0:
-            dc = -dc
-        u_ped = kff * ff_r + kp * e + integ[2] - kd * dflt[2] + self.yaw_trim + self.col2yaw * dc * _sqrt(dc)
-        # ---- limits, saturation flags, NaN guard ------------------------------------------------------
-        if -1.0 < u_lat < 1.0:
-            sat.roll = 0
-        elif u_lat >= 1.0:
-            u_lat, sat.roll = 1.0, 1
-        elif u_lat <= -1.0:
-            u_lat, sat.roll = -1.0, -1
-        else:
-            u_lat = self._recover()
-        if -1.0 < u_lon < 1.0:
-            sat.pitch = 0
-        elif u_lon >= 1.0:
-            u_lon, sat.pitch = 1.0, 1
-        elif u_lon <= -1.0:
-            u_lon, sat.pitch = -1.0, -1
-        else:
-            u_lon = self._recover()
-        if -1.0 < u_ped < 1.0:
-            sat.yaw = 0
-        elif u_ped >= 1.0:
-            u_ped, sat.yaw = 1.0, 1
-        elif u_ped <= -1.0:
-            u_ped, sat.yaw = -1.0, -1
-        else:
-            u_ped = self._recover()
-        if not -1.0 <= col <= 1.0:
-            col = self.col_land_min if col != col else (1.0 if col > 0 else -1.0)
-            if col != col:
-                col = 0.0
-            self.collective = col
+        if nan_seen:
+            self._recover()
+        sat = self.saturated
+        sat.roll, sat.pitch, sat.yaw = int(s[inner_loop.S_SAT]), int(s[inner_loop.S_SAT + 1]), int(s[inner_loop.S_SAT + 2])
+        out = self.outputs
         out[0] = u_lat
         out[1] = u_lon
         out[2] = u_ped
         out[3] = col
 
-    def _reference(self, rp, rq, rr, dt):
-        """Rate reference model -> (ff_p, ff_q, ff_r, ref_p, ref_q, ref_r)."""
-        ref, refd = self.rate_ref, self.rate_refd
-        w2, w2z = self.ref_w2, self.ref_2zw
-        acc = w2 * (rp - ref[0]) - w2z * refd[0]
-        refd[0] += acc * dt
-        ref[0] += refd[0] * dt
-        ff_p = ref[0] + self.ff_c1[0] * refd[0] + self.ff_c2[0] * acc
-        acc = w2 * (rq - ref[1]) - w2z * refd[1]
-        refd[1] += acc * dt
-        ref[1] += refd[1] * dt
-        ff_q = ref[1] + self.ff_c1[1] * refd[1] + self.ff_c2[1] * acc
-        acc = w2 * (rr - ref[2]) - w2z * refd[2]
-        refd[2] += acc * dt
-        ref[2] += refd[2] * dt
-        ff_r = ref[2] + self.ff_c1[2] * refd[2]
-        return ff_p, ff_q, ff_r, ref[0], ref[1], ref[2]
-
     def _recover(self):
-        """A NaN reached an output (a NaN estimate or parameter): clear the loop states, output 0."""
-        self.rate_int = [0.0, 0.0, 0.0]
-        self.rate_d = [0.0, 0.0, 0.0]
-        self.rate_prev = None
-        self.shaped = None
-        self.shaped_rate = [0.0, 0.0, 0.0]
+        """A NaN reached an output (a NaN estimate or parameter): clear the loop states (its output is 0)."""
+        s = self.inner
+        s[inner_loop.S_INT:inner_loop.S_INT + 3] = 0.0
+        s[inner_loop.S_RATE_D:inner_loop.S_RATE_D + 3] = 0.0
+        s[inner_loop.S_PREV_VALID] = 0.0
+        s[inner_loop.S_SHAPED_VALID] = 0.0
+        s[inner_loop.S_SRATE:inner_loop.S_SRATE + 3] = 0.0
         self.vel_int = [0.0, 0.0]
         self.vel_err_prev = None
         self.vel_d = [0.0, 0.0]
         if not self.vz_int == self.vz_int:
             self.vz_int = 0.0
-        return 0.0
