@@ -79,6 +79,7 @@ class Run:
     def run(self, duration_s, profile=False, close=False):
         profiler = cProfile.Profile() if profile else None
         wall0, cpu0, child0 = time.perf_counter(), time.process_time(), process_cpu_s(self.proc.pid)
+        steal0 = steal_s(self.core)
         if profiler:
             profiler.enable()
         self.world.run(duration_s=duration_s)
@@ -87,6 +88,7 @@ class Run:
         self.wall_s = time.perf_counter() - wall0
         self.world_cpu_s = time.process_time() - cpu0
         self.autopilot_cpu_s = process_cpu_s(self.proc.pid) - child0     # the run only, not its start-up
+        self.steal_s = steal_s(self.core) - steal0
         self.world_profile = profiler
         if close:
             self.close()
@@ -133,9 +135,70 @@ def process_cpu_s(pid):
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def steal_s(core):
+    """Seconds the hypervisor has taken from a core ('steal' in /proc/stat; all cores for None):
+    time the stack wanted the core and the virtual machine did not have it."""
+    name = "cpu" if core is None else f"cpu{core}"
+    with open("/proc/stat") as f:
+        for line in f:
+            fields = line.split()
+            if fields[0] == name:
+                return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    return 0.0
+
+
 def top_functions(stats_source, n=8):
     out = io.StringIO()
     stats = pstats.Stats(stats_source, stream=out)
     stats.sort_stats("tottime").print_stats(n)
     lines = [ln for ln in out.getvalue().splitlines() if ln.strip() and (ln.strip()[0].isdigit())]
     return lines[:n]
+
+
+_ECHO_PEER = r"""
+import selectors, socket, sys
+sock = socket.create_connection(("127.0.0.1", int(sys.argv[1])))
+sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+sock.setblocking(False)
+selector = selectors.DefaultSelector()
+selector.register(sock, selectors.EVENT_READ)
+reply = bytes(int(sys.argv[2]))
+while True:
+    selector.select(5.0)
+    if not sock.recv(65536):
+        break
+    sock.sendall(reply)
+"""
+
+
+def plant_link_floor_us(exchanges=8000, ask_bytes=68, reply_bytes=80):
+    """Wall microseconds of one bare lockstep exchange: a frame out, a frame back, over loopback TCP
+    between two Python processes on one core, as the world and an autopilot do with HIL_SENSOR and
+    HIL_ACTUATOR_CONTROLS but with no work between. The stack's cycle cannot be cheaper."""
+    import selectors
+    import socket
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    peer = subprocess.Popen([sys.executable, "-c", _ECHO_PEER, str(port), str(reply_bytes)])
+    saved, _ = pin_like_bridge_up(peer.pid)
+    try:
+        conn, _ = server.accept()
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.setblocking(False)
+        selector = selectors.DefaultSelector()
+        selector.register(conn, selectors.EVENT_READ)
+        ask = bytes(ask_bytes)
+        started = time.perf_counter()
+        for _ in range(exchanges):
+            conn.sendall(ask)
+            selector.select(5.0)
+            conn.recv(65536)
+        floor_us = (time.perf_counter() - started) / exchanges * 1e6
+        conn.close()
+        peer.wait(10)
+    finally:
+        if peer.poll() is None:
+            peer.kill()
+        server.close()
+        os.sched_setaffinity(0, saved)
+    return floor_us

@@ -201,7 +201,7 @@ def stack_rtf(quick):
     from geodesy import LocalFrame
     from missions.formats import Plan, PlanItem, write_plan
 
-    from .harness import Run, median_of_three, top_functions
+    from .harness import Run, median_of_three, plant_link_floor_us, top_functions
     home = (39.6766, -104.9619, 1640.0)
     lat, lon, _ = LocalFrame(*home).to_geodetic(0.0, 0.0, 0.0)
     plan = Plan(items=[PlanItem(22, 3, [0, 0, 0, math.nan, lat, lon, 5.0]),
@@ -221,11 +221,18 @@ def stack_rtf(quick):
           f"target >= 20x on one core)")
     print(f"  {'simulated s per wall s, one core':<44} {rtf_wall:6.1f} x   {verdict(ok)}{'' if flew else ' (did not fly)'}"
           f"  (median of {', '.join(f'{sim_s / r.wall_s:.1f}' for r in runs)})")
+    stolen = statistics.median(r.steal_s / r.wall_s for r in runs)
+    print(f"  {'  the hypervisor took (steal, median)':<44} {100 * stolen:6.1f} %  of the core's wall time "
+          f"(without it: {sim_s / (run.wall_s - run.steal_s):.1f} x)")
     print(f"  {'simulated s per CPU s':<44} {rtf_cpu:6.1f} x   (world {run.world_cpu_s:.2f} s, "
           f"autopilot {run.autopilot_cpu_s:.2f} s: {1e6 * run.world_cpu_s / (sim_s * 400):.0f} + "
           f"{1e6 * run.autopilot_cpu_s / (sim_s * 400):.0f} us per 400 Hz cycle)")
     print(f"  {'simulated s per wall s, kernel placement':<44} {sim_s / two.wall_s:6.1f} x   (two cores: "
           "each hand-over wakes the other core)")
+    floor_us = plant_link_floor_us()
+    cycle_us = 1e6 * run.wall_s / (sim_s * 400)
+    print(f"  {'baseline: bare plant-link exchange':<44} {floor_us:6.1f} us  (two processes, one core, no work: "
+          f"at most {1e6 / (400 * floor_us):.0f}x); a stack cycle takes {cycle_us:.0f} us = {cycle_us / floor_us:.1f} of them")
     prof = Run(path, seed=0, kind="heli", offset=43, profile=True).run(15, profile=True)
     prof.close()
     print("  profile, world process (tottime, top 6):")

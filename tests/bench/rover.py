@@ -155,6 +155,9 @@ def bench_realtime(tmp, quick):
     print(f"\n[rover] real-time factor, one UGV at --speedup max ({sim_s} s simulated; target >= 50x on one core)")
     print(f"  {rtf_wall:6.1f} x  simulated s per wall s, world and autopilot on core {run.core} "
           f"(median of {spread})   {verdict(ok)}")
+    stolen = statistics.median(r.steal_s / r.wall_s for r in runs)
+    print(f"  {100 * stolen:6.1f} %  of the core's wall time taken by the hypervisor (steal, median; "
+          f"without it: {sim_s / (run.wall_s - run.steal_s):.1f} x)")
     print(f"  {rtf_cpu:6.1f} x  simulated s per CPU s (world {run.world_cpu_s:.2f} s + autopilot "
           f"{run.autopilot_cpu_s:.2f} s)")
     print(f"  {sim_s / two.wall_s:6.1f} x  simulated s per wall s left to the kernel on two cores "
