@@ -60,6 +60,11 @@ class Navigator:
         self.offboard = None        # (kind, point_or_velocity, yaw)
         self.manual = (0.0, 0.0)
         self.setpoint = Setpoint()
+        self._ned_frame, self._ned_cache = None, {}      # mission coordinates already converted
+        self._mode_steps = {"AUTO.MISSION": self._mission_step, "AUTO.LOITER": self._hold_step,
+                            "AUTO.RTL": self._rtl_step, "AUTO.TAKEOFF": self._takeoff_step,
+                            "AUTO.LAND": self._land_step, "AUTO.PRECLAND": self._precland_step,
+                            "AUTO.FOLLOW_TARGET": self._follow_step, "OFFBOARD": self._offboard_step}
 
     # --- mission bookkeeping ---------------------------------------------------------------------
     def mission_changed(self):
@@ -146,10 +151,7 @@ class Navigator:
             self.setpoint = g.idle()
             self._landed_state(None)
             return self.setpoint
-        step = {"AUTO.MISSION": self._mission_step, "AUTO.LOITER": self._hold_step, "AUTO.RTL": self._rtl_step,
-                "AUTO.TAKEOFF": self._takeoff_step, "AUTO.LAND": self._land_step,
-                "AUTO.PRECLAND": self._precland_step, "AUTO.FOLLOW_TARGET": self._follow_step,
-                "OFFBOARD": self._offboard_step}.get(s.mode)
+        step = self._mode_steps.get(s.mode)
         self.setpoint = step() if step else g.manual(self.manual, s.mode)
         self._landed_state(self.setpoint)
         self._auto_disarm()
@@ -363,6 +365,19 @@ class Navigator:
                 return
         self._advance(seq, notify=False)
 
+    def _to_ned(self, lat_deg, lon_deg, alt_m):
+        """frame.to_ned, remembered: the guidance asks for the same mission points at 100 Hz."""
+        frame = self.est.frame
+        if frame is not self._ned_frame:
+            self._ned_frame, self._ned_cache = frame, {}
+        key = (lat_deg, lon_deg, alt_m)
+        ned = self._ned_cache.get(key)
+        if ned is None:
+            if len(self._ned_cache) > 512:
+                self._ned_cache.clear()
+            ned = self._ned_cache[key] = frame.to_ned(lat_deg, lon_deg, alt_m)
+        return ned
+
     def _item_ned(self, item):
         """NED of a mission item; "here" for 0/0 coordinates; altitude relative to home if framed so."""
         frame = self.est.frame
@@ -375,10 +390,10 @@ class Navigator:
         elif item.relative_alt and home:
             alt_down = home.ned[2] - item.z
         else:
-            alt_down = frame.to_ned(frame.origin[0], frame.origin[1], item.z)[2]
+            alt_down = self._to_ned(frame.origin[0], frame.origin[1], item.z)[2]
         if item.x == 0 and item.y == 0:
             return (here[0], here[1], alt_down if self.guide.can_fly else 0.0)
-        ned = frame.to_ned(item.lat_deg, item.lon_deg, frame.origin[2])
+        ned = self._to_ned(item.lat_deg, item.lon_deg, frame.origin[2])
         return (ned[0], ned[1], alt_down)
 
     def _is_home_line(self, item):
@@ -389,7 +404,7 @@ class Navigator:
         if item.seq != 0 or item.command != C.MAV_CMD_NAV_WAYPOINT or not item.is_global or home is None \
                 or not self.p.get("MIS_WPL_HOME", 0) or self.est.frame is None:
             return False
-        ned = self.est.frame.to_ned(item.lat_deg, item.lon_deg, home.alt_m)
+        ned = self._to_ned(item.lat_deg, item.lon_deg, home.alt_m)
         alt_ok = item.relative_alt and abs(item.z) < 1.0 or not item.relative_alt and abs(item.z - home.alt_m) < 2.0
         return math.hypot(ned[0] - home.ned[0], ned[1] - home.ned[1]) < 2.0 and alt_ok
 
