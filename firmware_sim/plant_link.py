@@ -52,7 +52,7 @@ class PlantLink:
     def receive(self):
         """Messages waiting on the link; [] when none. Disconnects on EOF."""
         try:
-            data = self.sock.recv(262144)
+            data = self.sock.recv(65536)
         except (BlockingIOError, InterruptedError):
             return []
         except OSError:
