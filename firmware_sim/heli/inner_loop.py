@@ -91,10 +91,11 @@ def _clamp(x, lim):
 
 
 @njit(cache=True)
-def _shape_axis(s, g, axis, err, k, acc, lim, dt):
-    """Square-root approach of one shaped angle to its target, rate- and acceleration-limited.
-    Returns the shaped angular acceleration (for the flap-lag feed-forward)."""
-    want = _clamp(_sqrt_rate(err, k, acc), lim)
+def _shape_axis(s, axis, err, k, acc, lim, ff, dt):
+    """Square-root approach of one shaped angle to its target (plus a rate feed-forward), rate- and
+    acceleration-limited; sets the shaped rate and returns the shaped angular acceleration (for the
+    flap-lag feed-forward). The caller advances the angle."""
+    want = _clamp(_sqrt_rate(err, k, acc) + ff, lim)
     if acc > 0.0:
         dv = acc * dt
         r = s[S_SRATE + axis]
@@ -154,21 +155,14 @@ def inner_step(s, g, collective, collective_cmd, on_ground, spooled, wp, wq, wr,
     else:
         # ---- input shaping of the attitude target (roll, pitch, yaw) ----------------------------
         k = g[G_INPUT_K]
-        sacc_r = _shape_axis(s, g, 0, att_roll - s[S_SHAPED], k, g[G_ACC_R], g[G_RMAX_P], dt)
+        sacc_r = _shape_axis(s, 0, att_roll - s[S_SHAPED], k, g[G_ACC_R], g[G_RMAX_P], 0.0, dt)
         s[S_SHAPED] += s[S_SRATE] * dt
-        sacc_p = _shape_axis(s, g, 1, att_pitch - s[S_SHAPED + 1], k, g[G_ACC_P], g[G_RMAX_Q], dt)
+        sacc_p = _shape_axis(s, 1, att_pitch - s[S_SHAPED + 1], k, g[G_ACC_P], g[G_RMAX_Q], 0.0, dt)
         s[S_SHAPED + 1] += s[S_SRATE + 1] * dt
         # yaw (wrapped), limited to the auto yaw rate plus the feed-forward
-        want = _clamp(_sqrt_rate(_wrap(att_yaw - s[S_SHAPED + 2]), k, g[G_ACC_Y]) + yaw_rate_ff,
-                      g[G_YAW_AUTO] + abs(yaw_rate_ff))
-        acc_y = g[G_ACC_Y]
-        if acc_y > 0.0:
-            dv = acc_y * dt
-            r = s[S_SRATE + 2]
-            want = r + dv if want > r + dv else (r - dv if want < r - dv else want)
-        sacc_y = (want - s[S_SRATE + 2]) / dt
-        s[S_SRATE + 2] = want
-        s[S_SHAPED + 2] = _wrap(s[S_SHAPED + 2] + want * dt)
+        sacc_y = _shape_axis(s, 2, _wrap(att_yaw - s[S_SHAPED + 2]), k, g[G_ACC_Y],
+                             g[G_YAW_AUTO] + abs(yaw_rate_ff), yaw_rate_ff, dt)
+        s[S_SHAPED + 2] = _wrap(s[S_SHAPED + 2] + s[S_SRATE + 2] * dt)
         # ---- quaternion attitude error -> body rates ---------------------------------------------
         hr, hp, hy = 0.5 * s[S_SHAPED], 0.5 * s[S_SHAPED + 1], 0.5 * s[S_SHAPED + 2]
         cr, sr, cp, sp, cy, sy = math.cos(hr), math.sin(hr), math.cos(hp), math.sin(hp), math.cos(hy), math.sin(hy)
