@@ -14,22 +14,36 @@
 import math
 from collections import deque
 
-from .attitude_filter import GRAVITY, mag_yaw, mahony_step, warm_up_attitude_filter
+from . import estimator_kernel as k
 from .frames import LocalFrame, quat_to_euler
+
 GPS_DELAY_S = 0.1
 
 
+def _vector(first, count, as_tuple=False):
+    """A property over count entries of the estimator's state array (estimator_kernel's layout)."""
+    def get(self):
+        values = self.s[first:first + count].tolist()
+        return tuple(values) if as_tuple else values
+
+    def put(self, values):
+        self.s[first:first + count] = [float(v) for v in values]
+    return property(get, put)
+
+
 class Estimator:
+    q = _vector(k.Q, 4)
+    gyro_bias = _vector(k.BIAS, 3)
+    euler = _vector(k.EULER, 3, as_tuple=True)
+    omega = _vector(k.OMEGA, 3)
+    pos = _vector(k.POS, 3)
+    vel = _vector(k.VEL, 3)
+    accel_ned = _vector(k.ACCEL_NED, 3)
+    kin_accel = _vector(k.KIN_ACCEL, 3)
+
     def __init__(self, params):
         self.params = params.values
-        self.q = [1.0, 0.0, 0.0, 0.0]
-        self.gyro_bias = [0.0, 0.0, 0.0]
-        self.omega = [0.0, 0.0, 0.0]
-        self.euler = (0.0, 0.0, 0.0)
-        self.pos = [0.0, 0.0, 0.0]
-        self.vel = [0.0, 0.0, 0.0]
-        self.cov = [[4.0, 0.0, 1.0] for _ in range(3)]     # per axis: P_pp, P_pv, P_vv
-        self.accel_ned = [0.0, 0.0, 0.0]
+        self.s = k.new_state()                 # attitude, position filter (see estimator_kernel)
         self.frame: LocalFrame | None = None
         self.history = deque(maxlen=64)        # (time, pos, vel) for late GPS
         self.attitude_ok = False
@@ -44,29 +58,18 @@ class Estimator:
         self.t = None
         self.init_samples = 0
         self.gps_blocked = False        # failure injection: the GPS driver reports nothing
-        self.kin_accel = [0.0, 0.0, 0.0]   # NED acceleration from successive GPS velocities
         self.last_gps_vel = None            # (time, vel) of the previous fix
-        warm_up_attitude_filter()          # compile (or load) now, not inside a cycle
+        k.warm_up()                         # compile (or load) now, not inside a cycle
 
-    # --- attitude --------------------------------------------------------------------------------
-    def _attitude(self, gyro, accel, mag, dt):
-        if self.init_samples < 5:
-            self._align(accel, mag)
-            self.init_samples += 1
-            return
-        params = self.params
-        kp, ki = params["ATT_W_ACC"], params["ATT_W_GYRO_BIAS"]
-        w_mag = params["ATT_W_MAG"] / max(kp, 1e-3)
-        (w, x, y, z, b0, b1, b2, p, q, r, roll, pitch, yaw) = mahony_step(
-            *self.q, *self.gyro_bias, *self.euler, *gyro, *accel, *mag, *self.kin_accel, kp, ki, w_mag, dt)
-        self.q = [w, x, y, z]
-        self.gyro_bias = [b0, b1, b2]
-        self.omega = [p, q, r]
-        self.euler = (roll, pitch, yaw)
-        self.attitude_ok = True
+    @property
+    def cov(self):
+        """Per NED axis: [P_pp, P_pv, P_vv]."""
+        values = self.s[k.COV:k.COV + 9].tolist()
+        return [values[0:3], values[3:6], values[6:9]]
 
+    # --- attitude ----------------------------------------------------------------------------------
     def _mag_yaw(self, mag):
-        heading, valid = mag_yaw(*mag, self.euler[0], self.euler[1])
+        heading, valid = k.mag_yaw(*mag, self.s[k.EULER], self.s[k.EULER + 1])
         return heading if valid else None
 
     def _align(self, accel, mag):
@@ -79,38 +82,8 @@ class Estimator:
         self.euler = (roll, pitch, yaw)
 
     # --- position ---------------------------------------------------------------------------------
-    def _predict(self, accel, dt):
-        w, x, y, z = self.q
-        ax, ay, az = accel
-        # body -> NED rotation of the specific force, plus gravity.
-        an = (1 - 2 * (y * y + z * z)) * ax + 2 * (x * y - w * z) * ay + 2 * (x * z + w * y) * az
-        ae = 2 * (x * y + w * z) * ax + (1 - 2 * (x * x + z * z)) * ay + 2 * (y * z - w * x) * az
-        ad = 2 * (x * z - w * y) * ax + 2 * (y * z + w * x) * ay + (1 - 2 * (x * x + y * y)) * az + GRAVITY
-        self.accel_ned = [an, ae, ad]
-        q_acc = (0.5 * dt) ** 2
-        qv = 0.35 ** 2 * dt       # accel noise + attitude error as velocity random walk
-        pos, vel, half_dt2 = self.pos, self.vel, 0.5 * dt * dt
-        for i, a in ((0, an), (1, ae), (2, ad)):
-            pos[i] += vel[i] * dt + a * half_dt2
-            vel[i] += a * dt
-            pp, pv, vv = self.cov[i]
-            self.cov[i] = [pp + 2 * dt * pv + dt * dt * vv + q_acc, pv + dt * vv, vv + qv]
-
     def _correct(self, axis, innov_pos, innov_vel, r_pos, r_vel):
-        pp, pv, vv = self.cov[axis]
-        # Position measurement.
-        s = pp + r_pos
-        kp, kv = pp / s, pv / s
-        self.pos[axis] += kp * innov_pos
-        self.vel[axis] += kv * innov_pos
-        pp, pv, vv = (1 - kp) * pp, (1 - kp) * pv, vv - kv * pv
-        innov_vel -= kv * innov_pos
-        # Velocity measurement.
-        s = vv + r_vel
-        kp, kv = pv / s, vv / s
-        self.pos[axis] += kp * innov_vel
-        self.vel[axis] += kv * innov_vel
-        self.cov[axis] = [pp - kp * pv, pv - kp * vv, (1 - kv) * vv]
+        k.correct(self.s, axis, innov_pos, innov_vel, r_pos, r_vel)
 
     def _gps(self, gps, now_s):
         if self.gps_blocked:
@@ -148,9 +121,11 @@ class Estimator:
             self.kin_accel = [0.0, 0.0, 0.0]
             return
         dt = now_s - last[0]
+        smoothed = self.kin_accel
         for i in range(3):
             raw = (vel[i] - last[1][i]) / dt
-            self.kin_accel[i] += 0.5 * (max(-15.0, min(15.0, raw)) - self.kin_accel[i])
+            smoothed[i] += 0.5 * (max(-15.0, min(15.0, raw)) - smoothed[i])
+        self.kin_accel = smoothed
 
     def _state_at(self, t):
         for ts, pos, vel in reversed(self.history):
@@ -174,17 +149,25 @@ class Estimator:
         if self.params["SITL_EST_TRUTH"] and truth is not None:
             self._use_truth(truth, gps, now_s)
             return
-        accel = (sensor.xacc, sensor.yacc, sensor.zacc)
-        self._attitude((sensor.xgyro, sensor.ygyro, sensor.zgyro), accel,
-                       (sensor.xmag, sensor.ymag, sensor.zmag), dt)
-        if self.frame is not None:
-            self._predict(accel, dt)
+        if self.init_samples < 5:
+            self._align((sensor.xacc, sensor.yacc, sensor.zacc), (sensor.xmag, sensor.ymag, sensor.zmag))
+            self.init_samples += 1
+            if self.frame is not None:
+                k.predict(self.s, sensor.xacc, sensor.yacc, sensor.zacc, dt)
+        else:
+            params = self.params
+            kp = params["ATT_W_ACC"]
+            k.attitude_and_predict(self.s, sensor.xgyro, sensor.ygyro, sensor.zgyro, sensor.xacc, sensor.yacc,
+                                   sensor.zacc, sensor.xmag, sensor.ymag, sensor.zmag, kp, params["ATT_W_GYRO_BIAS"],
+                                   params["ATT_W_MAG"] / max(kp, 1e-3), dt, self.frame is not None)
+            self.attitude_ok = True
         if gps is not None:
             self._gps(gps, now_s)
         self._baro(sensor.pressure_alt)
         if now_s - self.last_gps_s > 1.0:
             self.position_ok = False
-        self.history.append((now_s, tuple(self.pos), tuple(self.vel)))
+        state = self.s[k.POS:k.VEL + 3].tolist()
+        self.history.append((now_s, tuple(state[0:3]), tuple(state[3:6])))
 
     def _use_truth(self, truth, gps, now_s):
         lat, lon, alt = truth.lat * 1e-7, truth.lon * 1e-7, truth.alt * 1e-3

@@ -1,4 +1,4 @@
-"""The autopilot's compiled (numba) kernels: the attitude filter and the helicopter's inner loops.
+"""The autopilot's compiled (numba) kernels: the estimator's filters and the helicopter's inner loops.
 
 `python -m firmware_sim.kernels` compiles them into numba's on-disk cache (make install does), so
 the first autopilot started afterwards loads them in milliseconds instead of compiling for
@@ -8,12 +8,12 @@ inside a control cycle.
 import argparse
 import time
 
-from .attitude_filter import warm_up_attitude_filter
+from . import estimator_kernel
 from .heli import inner_loop
 
 
 def warm_up_all():
-    warm_up_attitude_filter()
+    estimator_kernel.warm_up()
     inner_loop.warm_up()
 
 
