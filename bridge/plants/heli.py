@@ -80,7 +80,6 @@ def _sanitised_controls(controls):
     return values
 
 
-_STILL_FLAT_GROUND = (0.0,) * 8        # surface height, velocity, yaw rate; wind
 # truth's slices of the state arrays, bound once (truth is rebuilt at 400 Hz)
 _POS, _VEL = slice(phys.PN, phys.PD + 1), slice(phys.VN, phys.VD + 1)
 _QUAT, _OMEGA = slice(phys.QW, phys.QZ + 1), slice(phys.WP, phys.WR + 1)
@@ -128,7 +127,6 @@ class HeliPlant:
         self._k, self._contacts = phys.pack_constants(self.params)
         p = self.params
         self.main_solidity = p.main_blade_count * p.main_chord_m / (math.pi * p.main_radius_m)
-        self._ocv_table = tuple(v * p.battery_cells for v in p.battery_ocv_per_cell_v)
         self._x = np.zeros(phys.N_STATE)
         self._aux = np.zeros(phys.N_AUX)
         self._anchors = np.zeros(2 * len(self._contacts))    # friction spring stretch (n, e) per contact point
@@ -260,17 +258,9 @@ class HeliPlant:
             self._delay_idx = 0 if i == len(buf) else i
         else:
             delayed = servo_cmd
-        x = self._x
-        surface, wind = self.surface, self.wind
-        if surface is None and wind is None:
-            phys.step_once(x, self._aux, self._k, self._contacts, self._anchors, *delayed, *_STILL_FLAT_GROUND, h)
-            return
-        pn, pe, pd = x[0:3].tolist()
-        result = surface(pn, pe) if surface is not None else None
-        if result is None:
-            surface_down, (svn, sve, svd), surface_yaw_rate = 0.0, (0.0, 0.0, 0.0), 0.0
-        else:
-            surface_down, (svn, sve, svd), surface_yaw_rate = result
+        x, wind = self._x, self.wind
+        pn, pe, pd = x[_POS].tolist()
+        surface_down, (svn, sve, svd), surface_yaw_rate = self._surface_at(pn, pe)
         if wind is not None:
             alt_agl = surface_down - pd
             wind_n, wind_e, wind_d = wind.step(h, alt_agl if alt_agl > 0.0 else 0.0, float(self._aux[phys.AIRSPEED]))
@@ -283,7 +273,7 @@ class HeliPlant:
         """Charge the pack with power_w (W) for dt (s); the charge current is power / open-circuit volts."""
         if not (power_w > 0.0 and dt > 0.0):
             return
-        current = power_w / max(self._ocv(self.soc), self._ocv_table[0])   # empty pack charges at the knee
+        current = power_w / max(self._ocv(self.soc), self._k[phys.K_OCV])   # empty pack charges at the knee
         self.soc = min(1.0, self.soc + current * dt / (3600.0 * self.params.battery_capacity_ah))
         self._aux[phys.BATTERY_V] = self._ocv(self.soc)
         self._truth_dirty = True
