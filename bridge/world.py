@@ -12,7 +12,7 @@ HIL_SENSOR it sends, and withholds HIL_SENSOR while the plant's data is not `sen
 autopilot detects the plant-link loss itself. Such worlds need a finite speed-up (X-Plane's own speed).
 """
 import math
-import selectors
+import select
 import socket
 import sys
 import time
@@ -97,7 +97,9 @@ class World:
         self.time_s = 0.0
         self.step_count = 0
         self.log = log
-        self.selector = selectors.DefaultSelector()
+        # poll(2) directly: at 400 Hz the selectors module's bookkeeping costs more than the wait itself.
+        self.poller = select.poll()
+        self.watched = {}                 # fd -> ("accept" | "data", slot)
         self.slots = []
         self.observers = []               # callables(world) after each physics step
         self.tap = None                   # callable(vehicle_index, "in" | "out", raw bytes): plant-link copy
@@ -117,6 +119,7 @@ class World:
         self.rate_hz = max(sensor_rates + plant_rates, default=PHYSICS_RATE_HZ)
         self.dt = 1.0 / self.rate_hz
         self.poll_every_steps = max(1, round(0.04 * self.rate_hz))
+        self.battery_period_steps = max(1, round(self.rate_hz))      # BATTERY_STATUS at 1 Hz
         # Decks first: a helicopter is placed at rest on whatever is below its spawn point.
         for spec, plant in sorted(zip(specs, plants), key=lambda sp: isinstance(sp[1], HeliPlant)):
             plant.reset(spec.spawn_ned_m, spec.spawn_yaw_rad)
@@ -132,7 +135,7 @@ class World:
             slot.truth_period_steps = self._truth_period(slot, 0.0)
             if isinstance(plant, HeliPlant):
                 slot.camera = LandingCamera(seed * 1000 + 500 + i)
-            self.selector.register(server, selectors.EVENT_READ, ("accept", slot))
+            self._watch(server, "accept", slot)
             self.slots.append(slot)
 
     def surface_at(self, north_m, east_m):
@@ -166,16 +169,13 @@ class World:
         slot.decoder = Decoder(AUTOPILOT_TO_PLANT)
         slot.awaiting_reply = False
         slot.truth_period_steps = self._truth_period(slot, 0.0)      # a new autopilot: default rate
-        self.selector.register(conn, selectors.EVENT_READ, ("data", slot))
+        self._watch(conn, "data", slot)
         self.log(f"[world] {slot.label}: autopilot connected from {addr[0]}:{addr[1]}")
 
     def _drop(self, slot: _Slot):
         if slot.conn is None:
             return
-        try:
-            self.selector.unregister(slot.conn)
-        except (KeyError, ValueError):
-            pass
+        self._unwatch(slot.conn)
         slot.conn.close()
         slot.conn = None
         slot.awaiting_reply = False
@@ -195,7 +195,8 @@ class World:
         for msg in slot.decoder.feed(data):
             if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
                 controls = msg.controls
-                slot.controls = controls if all(map(math.isfinite, controls)) else \
+                total = sum(controls)            # inf - inf and NaN - NaN are NaN: a cheap all-finite test
+                slot.controls = controls if total - total == 0.0 else \
                     [c if math.isfinite(c) else 0.0 for c in controls]
                 slot.awaiting_reply = False
                 slot.replies += 1
@@ -223,12 +224,21 @@ class World:
         every_s = 1.0 / TRUTH_DEFAULT_RATE_HZ if interval_us == 0 else interval_us * 1e-6
         return slot.period_steps * max(1, round(every_s * sensor_rate_hz))
 
-    def _poll(self, timeout):
-        for key, _ in self.selector.select(timeout):
-            kind, slot = key.data
+    def _watch(self, sock, kind, slot):
+        self.poller.register(sock.fileno(), select.POLLIN)
+        self.watched[sock.fileno()] = (kind, slot)
+
+    def _unwatch(self, sock):
+        fd = sock.fileno()
+        if self.watched.pop(fd, None) is not None:
+            self.poller.unregister(fd)
+
+    def _poll(self, timeout_s):
+        for fd, _ in self.poller.poll(timeout_s * 1000.0):
+            kind, slot = self.watched.get(fd, (None, None))
             if kind == "accept":
                 self._accept(slot)
-            elif slot.conn is not None:
+            elif kind == "data" and slot.conn is not None and slot.conn.fileno() == fd:
                 self._read(slot)
 
     def wait_for_autopilots(self, timeout_s=None):
@@ -246,34 +256,39 @@ class World:
         the autopilot runs one cycle per HIL_SENSOR, so it comes last and closes the batch."""
         truth = slot.plant.truth
         time_usec = int(round(self.time_s * 1e6))
-        out = []
+        pack = slot.encoder.pack
+        batch = b""
         fix = slot.sensors.gps(truth, self.time_s)
         if fix is not None:
-            vn, ve, vd = fix["vel_ned"]
-            cog = math.degrees(math.atan2(ve, vn)) % 360.0
-            out.append((
-                mavlink.MAVLink_hil_gps_message, time_usec, 3, int(round(fix["lat_deg"] * 1e7)), int(round(fix["lon_deg"] * 1e7)),
-                int(round(fix["alt_m"] * 1000)), int(fix["eph_m"] * 100), int(fix["epv_m"] * 100),
-                int(round(math.hypot(vn, ve) * 100)), int(round(vn * 100)), int(round(ve * 100)),
-                int(round(vd * 100)), int(round(cog * 100)) % 36000, fix["satellites"], 0, 0))
+            batch += pack(*self._gps_message(fix, time_usec))
         if slot.truth_period_steps and self.step_count % slot.truth_period_steps == 0:
-            out.append(self._truth_message(slot, time_usec))
-        if self.step_count % round(self.rate_hz) == 0:
-            out.append(self._battery_message(truth))
+            batch += pack(*self._truth_message(slot, time_usec))
+        if self.step_count % self.battery_period_steps == 0:
+            batch += pack(*self._battery_message(truth))
         if slot.camera is not None and self.decks:
             seen = slot.camera.sample(truth, self.decks[0].deck_centre_ned(), self.time_s)
             if seen is not None:
-                out.append((
+                batch += pack(
                     mavlink.MAVLink_landing_target_message, time_usec, 0, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
                     seen["angle_x"], seen["angle_y"], seen["distance"], 0.5, 0.5, *seen["offset_ned"],
-                    [1.0, 0.0, 0.0, 0.0], mavlink.LANDING_TARGET_TYPE_VISION_FIDUCIAL, 1))
-        accel, gyro, mag, press_hpa, press_alt, temp = slot.sensors.imu(truth, slot.period_steps * self.dt)
-        out.append((
-            mavlink.MAVLink_hil_sensor_message, time_usec, accel[0], accel[1], accel[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
-            press_hpa, 0.0, press_alt, temp, HIL_SENSOR_FIELDS, 0))
-        if self._send(slot, b"".join(slot.encoder.pack(*m) for m in out)):
+                    [1.0, 0.0, 0.0, 0.0], mavlink.LANDING_TARGET_TYPE_VISION_FIDUCIAL, 1)
+        (ax, ay, az), (gx, gy, gz), (mx, my, mz), press_hpa, press_alt, temp = \
+            slot.sensors.imu(truth, slot.period_steps * self.dt)
+        sensor = pack(mavlink.MAVLink_hil_sensor_message, time_usec, ax, ay, az, gx, gy, gz, mx, my, mz,
+                      press_hpa, 0.0, press_alt, temp, HIL_SENSOR_FIELDS, 0)
+        if self._send(slot, batch + sensor if batch else sensor):
             slot.awaiting_reply = True
             slot.asked_at_wall = time.monotonic()
+
+    @staticmethod
+    def _gps_message(fix, time_usec):
+        vn, ve, vd = fix["vel_ned"]
+        cog = math.degrees(math.atan2(ve, vn)) % 360.0
+        return (
+            mavlink.MAVLink_hil_gps_message, time_usec, 3, int(round(fix["lat_deg"] * 1e7)), int(round(fix["lon_deg"] * 1e7)),
+            int(round(fix["alt_m"] * 1000)), int(fix["eph_m"] * 100), int(fix["epv_m"] * 100),
+            int(round(math.hypot(vn, ve) * 100)), int(round(vn * 100)), int(round(ve * 100)),
+            int(round(vd * 100)), int(round(cog * 100)) % 36000, fix["satellites"], 0, 0)
 
     def _send(self, slot: _Slot, data: bytes) -> bool:
         if self.tap:
@@ -308,12 +323,13 @@ class World:
             *(clamp16(a / 9.80665 * 1000) for a in f))
 
     def _await_replies(self):
+        waiting = [s for s in self.slots if s.awaiting_reply]
         last = time.monotonic()
-        while True:
-            waiting = [s for s in self.slots if s.conn is not None and s.awaiting_reply]
+        while waiting:
+            self._poll(0.5)
+            waiting = [s for s in waiting if s.awaiting_reply and s.conn is not None]
             if not waiting:
                 return
-            self._poll(0.5)
             now = time.monotonic()
             if now - last > 1.0:
                 # The world itself was suspended (SIGSTOP, a debugger): not the autopilots' delay.
@@ -385,9 +401,5 @@ class World:
             self._drop(slot)
             if hasattr(slot.plant, "close"):
                 slot.plant.close()            # an X-Plane link unsubscribes and releases its overrides
-            try:
-                self.selector.unregister(slot.server)
-            except (KeyError, ValueError):
-                pass
+            self._unwatch(slot.server)
             slot.server.close()
-        self.selector.close()

@@ -1,11 +1,11 @@
 """The autopilot process: one per vehicle. It owns no physics: it reads sensors over the plant link,
 estimates, runs guidance and control, writes actuators back, and serves every GCS-facing MAVLink
-microservice on its links. Single-threaded: one selector loop, so no locks and a deterministic order.
+microservice on its links. Single-threaded: one poll loop, so no locks and a deterministic order.
 """
 import math
 import os
 from collections import deque
-import selectors
+import select
 import signal
 import time
 
@@ -72,10 +72,12 @@ class Autopilot:
         self.links = [UdpLink("gcs", gcs_local, gcs_remote, self.framer),
                       UdpLink("offboard", offboard_local, offboard_remote, self.framer)]
         self.tcp = TcpServerLink("tcp", tcp_addr, self.framer)
-        self.selector = selectors.DefaultSelector()
+        # poll(2) directly: at 400 Hz the selectors module's bookkeeping costs more than the wait itself.
+        self.poller = select.poll()
+        self.watched = {}            # fd -> ("plant" | "udp" | "accept" | "tcp", link)
         for link in self.links:
-            self.selector.register(link.sock, selectors.EVENT_READ, ("udp", link))
-        self.selector.register(self.tcp.server, selectors.EVENT_READ, ("accept", None))
+            self._watch(link.sock, "udp", link)
+        self._watch(self.tcp.server, "accept", None)
         self.pending_gps = None
         self.last_gps = None
         self.last_truth = None
@@ -357,18 +359,18 @@ class Autopilot:
     # --- plant link ---------------------------------------------------------------------------------------
     def handle_plant(self):
         for msg in self.plant.receive():
-            kind = msg.get_type()
-            if kind == "HIL_GPS":
+            msg_id = msg.get_msgId()
+            if msg_id == C.MAVLINK_MSG_ID_HIL_SENSOR:      # the common case first: every cycle
+                self.step(msg)
+            elif msg_id == C.MAVLINK_MSG_ID_HIL_GPS:
                 self.pending_gps = msg
                 self.last_gps = msg
-            elif kind == "HIL_STATE_QUATERNION":
+            elif msg_id == C.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
                 self.last_truth = msg
-            elif kind == "BATTERY_STATUS":
+            elif msg_id == C.MAVLINK_MSG_ID_BATTERY_STATUS:
                 self._battery(msg)
-            elif kind == "LANDING_TARGET":     # the simulated downward camera
+            elif msg_id == C.MAVLINK_MSG_ID_LANDING_TARGET:     # the simulated downward camera
                 self._landing_target(msg)
-            elif kind == "HIL_SENSOR":
-                self.step(msg)
 
     def _battery(self, msg):
         s = self.state
@@ -417,7 +419,7 @@ class Autopilot:
         now = self.clock.wall()
         if not self.plant.connected:
             if self.plant.try_connect(now):
-                self.selector.register(self.plant.sock, selectors.EVENT_READ, ("plant", None))
+                self._watch(self.plant.sock, "plant", None)
             lost = True
         else:
             lost = self.clock.last_sim_wall is not None and now - self.clock.last_sim_wall > PLANT_LOST_AFTER_S
@@ -431,25 +433,27 @@ class Autopilot:
     def run(self):
         last_housekeeping = 0.0
         while self.running:
-            for key, _ in self.selector.select(0.05):
-                what, link = key.data
-                if what == "plant":
+            for fd, _ in self.poller.poll(50):
+                what, link = self.watched.get(fd, (None, None))
+                if what is None:
+                    self.poller.unregister(fd)
+                elif what == "plant":
                     if self.plant.connected:
                         self.handle_plant()
                     if not self.plant.connected:
-                        self._unregister(key.fileobj)
+                        self._unwatch(fd)
                 elif what == "udp":
                     for peer, msg in link.receive():
                         self._serve(peer, msg)
                 elif what == "accept":
                     conn = self.tcp.accept()
                     if conn:
-                        self.selector.register(conn, selectors.EVENT_READ, ("tcp", conn))
+                        self._watch(conn, "tcp", conn)
                 elif what == "tcp":
                     for peer, msg in self.tcp.receive_from(link):
                         self._serve(peer, msg)
                     if link not in self.tcp.clients:
-                        self._unregister(link)
+                        self._unwatch(fd)
             now = time.monotonic()
             if now - last_housekeeping > 0.05:
                 last_housekeeping = now
@@ -458,11 +462,14 @@ class Autopilot:
                 self.telemetry.heartbeat_floor()
         self.close()
 
-    def _unregister(self, fileobj):
-        try:
-            self.selector.unregister(fileobj)
-        except (KeyError, ValueError):
-            pass
+    def _watch(self, sock, what, link):
+        self.poller.register(sock.fileno(), select.POLLIN)
+        self.watched[sock.fileno()] = (what, link)
+
+    def _unwatch(self, fd):
+        """By number: the socket may be closed already (its fd must leave the poll set all the same)."""
+        if self.watched.pop(fd, None) is not None:
+            self.poller.unregister(fd)
 
     def stop(self, *_):
         self.running = False

@@ -45,7 +45,7 @@ class Estimator:
         self.params = params.values
         self.s = k.new_state()                 # attitude, position filter (see estimator_kernel)
         self.frame: LocalFrame | None = None
-        self.history = deque(maxlen=64)        # (time, pos, vel) for late GPS
+        self.history = deque(maxlen=64)        # (time, [pos..., vel...]) for late GPS
         self.attitude_ok = False
         self.position_ok = False
         self.gps_fix = False
@@ -128,25 +128,28 @@ class Estimator:
         self.kin_accel = smoothed
 
     def _state_at(self, t):
-        for ts, pos, vel in reversed(self.history):
+        """(position, velocity) the estimate had at time t (the newest before it)."""
+        for ts, state in reversed(self.history):
             if ts <= t + 1e-9:
-                return pos, vel
+                return state[0:3], state[3:6]
         return self.pos, self.vel
 
-    def _baro(self, alt_amsl):
+    def _baro_down(self, alt_amsl):
+        """The barometer's height as NED down in the local frame (NaN before there is a frame)."""
         if self.frame is None:
-            return
+            return math.nan
         if self.baro_offset is None:
-            self.baro_offset = alt_amsl - (self.frame.origin[2] - self.pos[2])
+            self.baro_offset = alt_amsl - (self.frame.origin[2] - self.s[k.POS + 2])
         self.baro_alt_m = alt_amsl - self.baro_offset
-        self._correct(2, (self.frame.origin[2] - self.baro_alt_m) - self.pos[2], 0.0, 0.2 ** 2, 1e6)
+        return self.frame.origin[2] - self.baro_alt_m
 
     # --- entry points ---------------------------------------------------------------------------------
     def update(self, sensor, gps, truth, now_s):
         """One estimator step per HIL_SENSOR (plus the GPS and truth messages that came with it)."""
         dt = 0.01 if self.t is None else min(max(now_s - self.t, 1e-4), 0.1)
         self.t = now_s
-        if self.params["SITL_EST_TRUTH"] and truth is not None:
+        params = self.params
+        if params["SITL_EST_TRUTH"] and truth is not None:
             self._use_truth(truth, gps, now_s)
             return
         if self.init_samples < 5:
@@ -154,20 +157,20 @@ class Estimator:
             self.init_samples += 1
             if self.frame is not None:
                 k.predict(self.s, sensor.xacc, sensor.yacc, sensor.zacc, dt)
+            baro_down = self._baro_down(sensor.pressure_alt)
+            if baro_down == baro_down:
+                self._correct(2, baro_down - self.s[k.POS + 2], 0.0, k.BARO_VARIANCE_M2, k.NO_MEASUREMENT)
         else:
-            params = self.params
             kp = params["ATT_W_ACC"]
-            k.attitude_and_predict(self.s, sensor.xgyro, sensor.ygyro, sensor.zgyro, sensor.xacc, sensor.yacc,
-                                   sensor.zacc, sensor.xmag, sensor.ymag, sensor.zmag, kp, params["ATT_W_GYRO_BIAS"],
-                                   params["ATT_W_MAG"] / max(kp, 1e-3), dt, self.frame is not None)
+            k.sensor_cycle(self.s, sensor.xgyro, sensor.ygyro, sensor.zgyro, sensor.xacc, sensor.yacc, sensor.zacc,
+                           sensor.xmag, sensor.ymag, sensor.zmag, kp, params["ATT_W_GYRO_BIAS"],
+                           params["ATT_W_MAG"] / max(kp, 1e-3), dt, self._baro_down(sensor.pressure_alt))
             self.attitude_ok = True
         if gps is not None:
             self._gps(gps, now_s)
-        self._baro(sensor.pressure_alt)
         if now_s - self.last_gps_s > 1.0:
             self.position_ok = False
-        state = self.s[k.POS:k.VEL + 3].tolist()
-        self.history.append((now_s, tuple(state[0:3]), tuple(state[3:6])))
+        self.history.append((now_s, self.s[k.POS:k.VEL + 3].tolist()))
 
     def _use_truth(self, truth, gps, now_s):
         lat, lon, alt = truth.lat * 1e-7, truth.lon * 1e-7, truth.alt * 1e-3

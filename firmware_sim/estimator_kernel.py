@@ -24,6 +24,8 @@ COV = 19           # per axis (n, e, d): P_pp, P_pv, P_vv
 ACCEL_NED = 28     # specific force rotated to NED plus gravity: the kinematic acceleration
 KIN_ACCEL = 31     # NED acceleration from successive GPS velocities (attitude filter reference)
 N_STATE = 34
+BARO_VARIANCE_M2 = 0.2 ** 2
+NO_MEASUREMENT = 1e6     # a variance that makes a measurement count for nothing
 
 
 def new_state():
@@ -108,11 +110,13 @@ def predict(s, ax, ay, az, dt):
 
 
 @njit(cache=True)
-def attitude_and_predict(s, gx, gy, gz, ax, ay, az, mx, my, mz, kp, ki, w_mag, dt, has_frame):
-    """One sensor cycle: the attitude filter, then (once there is a local frame) the prediction."""
+def sensor_cycle(s, gx, gy, gz, ax, ay, az, mx, my, mz, kp, ki, w_mag, dt, baro_down):
+    """One sensor cycle: the attitude filter, then (once there is a local frame, i.e. baro_down is
+    not NaN) the prediction and the barometer's correction of the height (baro_down: its NED down)."""
     _mahony(s, gx, gy, gz, ax, ay, az, mx, my, mz, kp, ki, w_mag, dt)
-    if has_frame:
+    if baro_down == baro_down:
         predict(s, ax, ay, az, dt)
+        correct(s, 2, baro_down - s[POS + 2], 0.0, BARO_VARIANCE_M2, NO_MEASUREMENT)
 
 
 @njit(cache=True)
@@ -139,5 +143,5 @@ def correct(s, axis, innov_pos, innov_vel, r_pos, r_vel):
 def warm_up():
     """Compile (or load from numba's cache) now, not inside the first control cycle."""
     s = new_state()
-    attitude_and_predict(s, 0.0, 0.0, 0.0, 0.0, 0.0, -GRAVITY, 0.2, 0.0, 0.4, 0.1, 0.0, 0.0, 0.0025, True)
+    sensor_cycle(s, 0.0, 0.0, 0.0, 0.0, 0.0, -GRAVITY, 0.2, 0.0, 0.4, 0.1, 0.0, 0.0, 0.0025, 0.0)
     correct(s, 2, 0.0, 0.0, 0.04, 1e6)

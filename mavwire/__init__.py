@@ -77,49 +77,49 @@ def _record_class(cls, sources):
 class Decoder:
     def __init__(self, classes):
         self.specs = {cls.id: _Spec(cls) for cls in classes}
-        self.buffer = bytearray()
+        self.pending = b""          # the start of a frame the next read completes
         self.bad_frames = 0
 
     def feed(self, data):
-        """Records of the known message types completed by `data`, in arrival order."""
-        buf = self.buffer
-        buf += data
+        """Records of the known message types completed by `data`, in arrival order.
+
+        Parsed where it lies: a read of whole frames (the lockstep case) is never copied."""
+        if self.pending:
+            data = self.pending + data
+        view = memoryview(data)
         out = []
         pos = 0
-        end = len(buf)
+        end = len(data)
         specs = self.specs
-        while True:
-            start = buf.find(STX_V2, pos)
-            if start < 0:
-                pos = end
+        while pos < end:
+            start = pos if data[pos] == STX_V2 else data.find(STX_V2, pos)
+            if start < 0 or end - start < 12:
+                pos = end if start < 0 else start
                 break
-            if end - start < 12:
-                pos = start
-                break
-            length = buf[start + 1]
-            frame_len = 12 + length + (13 if buf[start + 2] & SIGNED else 0)
+            length = data[start + 1]
+            frame_len = 12 + length + (13 if data[start + 2] & SIGNED else 0)
             if end - start < frame_len:
                 pos = start
                 break
-            spec = specs.get(buf[start + 7] | (buf[start + 8] << 8) | (buf[start + 9] << 16))
+            spec = specs.get(data[start + 7] | (data[start + 8] << 8) | (data[start + 9] << 16))
             if spec is None:
                 pos = start + 1               # not ours (or noise): resynchronise byte by byte
                 continue
             crc_end = start + 10 + length
-            crc = _crc16(bytes(buf[start + 1:crc_end]) + spec.crc_extra, 0xFFFF)
-            if crc != buf[crc_end] | (buf[crc_end + 1] << 8) or length > spec.size:
+            crc = _crc16(spec.crc_extra, _crc16(view[start + 1:crc_end], 0xFFFF))
+            if crc != data[crc_end] | (data[crc_end + 1] << 8) or length > spec.size:
                 self.bad_frames += 1
                 pos = start + 1               # resynchronise on the next start byte
                 continue
             if length == spec.size:
-                flat = spec.unpacker.unpack_from(buf, start + 10)
+                flat = spec.unpacker.unpack_from(data, start + 10)
             else:                             # MAVLink 2 trims trailing zeros
-                flat = spec.unpacker.unpack(bytes(buf[start + 10:crc_end]) + bytes(spec.size - length))
+                flat = spec.unpacker.unpack(bytes(view[start + 10:crc_end]) + bytes(spec.size - length))
             record = spec.record(flat)
-            record._source = (buf[start + 5], buf[start + 6])
+            record._source = (data[start + 5], data[start + 6])
             out.append(record)
             pos = start + frame_len
-        del buf[:pos]
+        self.pending = bytes(view[pos:]) if pos < end else b""
         return out
 
 
@@ -136,8 +136,8 @@ class Encoder:
         header = HEADER.pack(STX_V2, len(payload), 0, 0, self.seq, self.sysid, self.compid,
                              cls.id & 0xFFFF, cls.id >> 16)
         self.seq = (self.seq + 1) & 0xFF
-        frame = header + payload
-        return frame + _CRC.pack(_crc16(frame[1:] + spec.crc_extra, 0xFFFF))
+        crc = _crc16(spec.crc_extra, _crc16(payload, _crc16(header[1:], 0xFFFF)))
+        return header + payload + _CRC.pack(crc)
 
 
 PLANT_TO_AUTOPILOT = (mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_gps_message,

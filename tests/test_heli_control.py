@@ -413,8 +413,8 @@ def test_hover_in_5m_s_wind_with_light_turbulence(airborne):
 def test_idle_reset_and_ground_outputs():
     params = ParamStore(HELI_PARAMS)
     ctl = heli.make_controller(params)
-    est = Msg(pos=[0.0, 0.0, 0.0], vel=[0.0, 0.0, 0.0], q=[1.0, 0.0, 0.0, 0.0], euler=(0.0, 0.0, 0.0),
-              omega=[0.0, 0.0, 0.0], attitude_ok=True, position_ok=True)
+    est = Estimator(params)                  # level, at rest at the origin
+    est.attitude_ok = est.position_ok = True
     assert ctl.update(Setpoint("idle"), est, DT)[:5] == [0.0] * 5
     out = ctl.update(Setpoint("ground"), est, DT)
     assert out[4] == params["H_RSC_SETPOINT"] and out[3] == pytest.approx(params["H_COL_LAND_MIN"])

@@ -66,7 +66,7 @@ def _wrap(a):
 
 
 class SaturationFlags:
-    """Which actuator or limit is saturated this cycle (read by outer loops and by logs)."""
+    """Which actuator or limit is saturated (the rate outputs as of the outer loops' last run)."""
     __slots__ = ("roll", "pitch", "yaw", "collective_low", "collective_high", "tilt")
 
     def __init__(self):
@@ -215,6 +215,9 @@ class HeliController:
 
     # --- outer loops (H_OUTER_DIV) ------------------------------------------------------------------
     def _outer(self, sp, kind, est, dt):
+        sat, inner = self.saturated, self.inner      # the inner loops' output limits, as of their last cycle
+        sat.roll, sat.pitch, sat.yaw = (int(inner[inner_loop.S_SAT]), int(inner[inner_loop.S_SAT + 1]),
+                                        int(inner[inner_loop.S_SAT + 2]))
         pos, vel = est.pos, est.vel
         yaw = est.euler[2]
         if self.ground_down is None:
@@ -266,7 +269,6 @@ class HeliController:
             acc_ff_n = acc_ff_e = 0.0
 
         # ---- vertical: altitude -> climb rate -> acceleration -> collective -------------------------
-        sat = self.saturated
         if targets[2] is not None:
             vz_sp = self.k_z * (targets[2] - pos[2]) + (vffs[2] or 0.0)
         else:
@@ -460,14 +462,13 @@ class HeliController:
         else:
             rp, rq, rr = _finite(override[0], 0.0), _finite(override[1], 0.0), _finite(override[2], 0.0)
         s = self.inner
+        att = self.att_des
         u_lat, u_lon, u_ped, col, nan_seen = inner_loop.inner_step(
-            s, self.gains, self.collective, self.collective_cmd, self.landed or self.land_maybe, self.spooled,
-            *est.omega, *est.euler, *est.q, *self.att_des, self.yaw_rate_ff, override is not None, rp, rq, rr, dt)
+            s, self.gains, est.s, self.collective, self.collective_cmd, self.landed or self.land_maybe, self.spooled,
+            att[0], att[1], att[2], self.yaw_rate_ff, override is not None, rp, rq, rr, dt)
         self.collective = col
         if nan_seen:
             self._recover()
-        sat = self.saturated
-        sat.roll, sat.pitch, sat.yaw = int(s[inner_loop.S_SAT]), int(s[inner_loop.S_SAT + 1]), int(s[inner_loop.S_SAT + 2])
         out = self.outputs
         out[0] = u_lat
         out[1] = u_lon

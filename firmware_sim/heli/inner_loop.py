@@ -13,6 +13,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ..estimator_kernel import EULER, N_STATE as N_ESTIMATE, OMEGA, Q
+
 # state s
 S_SHAPED = 0            # roll, pitch, yaw of the shaped attitude target
 S_SHAPED_VALID = 3      # 0 until the target is seeded from the estimate
@@ -135,10 +137,14 @@ def _limit_output(s, axis, u):
 
 
 @njit(cache=True)
-def inner_step(s, g, collective, collective_cmd, on_ground, spooled, wp, wq, wr, roll, pitch, yaw,
-               qw, qx, qy, qz, att_roll, att_pitch, att_yaw, yaw_rate_ff, override, op, oq, orr, dt):
-    """One inner-loop cycle. Returns (lateral, longitudinal, pedal, collective, nan_seen): the
-    outputs in [-1, 1]; nan_seen asks the caller to clear its loop states (a NaN reached an output)."""
+def inner_step(s, g, est, collective, collective_cmd, on_ground, spooled, att_roll, att_pitch, att_yaw,
+               yaw_rate_ff, override, op, oq, orr, dt):
+    """One inner-loop cycle on the estimate `est` (the estimator's state array, estimator_kernel's
+    layout). Returns (lateral, longitudinal, pedal, collective, nan_seen): the outputs in [-1, 1];
+    nan_seen asks the caller to clear its loop states (a NaN reached an output)."""
+    wp, wq, wr = est[OMEGA], est[OMEGA + 1], est[OMEGA + 2]
+    roll, pitch, yaw = est[EULER], est[EULER + 1], est[EULER + 2]
+    qw, qx, qy, qz = est[Q], est[Q + 1], est[Q + 2], est[Q + 3]
     # Collective slew (the servo is slower still; this keeps the tail feed-forward in step).
     step = g[G_COL_SLEW] * dt
     col = collective
@@ -247,5 +253,7 @@ def inner_step(s, g, collective, collective_cmd, on_ground, spooled, wp, wq, wr,
 
 def warm_up():
     """Compile (or load from numba's cache) now, not inside the first control cycle."""
-    inner_step(new_state(), np.zeros(N_GAINS), 0.0, 0.0, True, False, *[0.0] * 6, 1.0, *[0.0] * 7, False,
+    est = np.zeros(N_ESTIMATE)
+    est[Q] = 1.0
+    inner_step(new_state(), np.zeros(N_GAINS), est, 0.0, 0.0, True, False, 0.0, 0.0, 0.0, 0.0, False,
                0.0, 0.0, 0.0, 0.0025)

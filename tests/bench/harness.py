@@ -27,7 +27,7 @@ class Run:
     """One headless run: world + one autopilot (rover or heli) with a preloaded, auto-started mission."""
 
     def __init__(self, plan, seed=0, noise="default", offset=40, profile=False, listen=(), params=None, kind="rover",
-                 one_core=True):
+                 one_core=True, sample_every_steps=1):
         self.tmp = tempfile.mkdtemp(prefix="bench-")
         if params:
             with open(os.path.join(self.tmp, "p.json"), "w") as f:
@@ -35,7 +35,8 @@ class Run:
         self.ports = ports_for(0, offset, 15000 + offset)
         self.world = World([VehicleSpec(kind, self.ports.plant_tcp)], seed=seed, speedup=math.inf,
                            noise=SensorNoise.preset(noise), log=lambda text: None)
-        self.samples = []           # (t, north, east, speed, yaw) of the truth, every world step
+        self.samples = []           # (t, north, east, speed, yaw) of the truth, every sample_every_steps
+        self.sample_every_steps = sample_every_steps     # a speed run samples sparsely: it measures the stack
         self.world.observers.append(self._sample)
         self.fw_profile = os.path.join(self.tmp, "fw.prof") if profile else None
         cmd = [sys.executable, "-m", "firmware_sim", "--vehicle", kind, "--instance", str(self.ports.instance),
@@ -64,6 +65,8 @@ class Run:
             self.listener.start()
 
     def _sample(self, world):
+        if world.step_count % self.sample_every_steps:
+            return
         plant = world.slots[0].plant
         if hasattr(plant, "speed_m_s"):
             self.samples.append((world.time_s, plant.north_m, plant.east_m, plant.speed_m_s, plant.yaw_rad))

@@ -210,11 +210,11 @@ def stack_rtf(quick):
     path = os.path.join(tempfile.mkdtemp(prefix="bench-heli-"), "hover.plan")
     write_plan(path, plan)
     sim_s = 30 if quick else 60
-    run, runs = median_of_three(lambda: Run(path, seed=0, kind="heli", offset=42), sim_s)
+    run, runs = median_of_three(lambda: Run(path, seed=0, kind="heli", offset=42, sample_every_steps=40), sim_s)
     rtf_wall = sim_s / run.wall_s
     rtf_cpu = sim_s / (run.world_cpu_s + run.autopilot_cpu_s)
     flew = max(-d for _, _, _, d in run.samples) > 3.0
-    two = Run(path, seed=0, kind="heli", offset=42, one_core=False).run(sim_s)
+    two = Run(path, seed=0, kind="heli", offset=42, one_core=False, sample_every_steps=40).run(sim_s)
     two.close()
     ok = rtf_wall >= 20 and flew
     print(f"  whole stack at --speedup max, loops and plant link at 400 Hz ({sim_s} s: takeoff, hover, land; "
