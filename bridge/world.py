@@ -61,6 +61,7 @@ class _Slot:
     server: socket.socket
     conn: socket.socket | None = None
     encoder: Encoder | None = None
+    pack_sensor: object = None      # the encoder's HIL_SENSOR framing function (every cycle)
     decoder: Decoder | None = None
     awaiting_reply: bool = False
     asked_at_wall: float = 0.0
@@ -77,6 +78,11 @@ class WindSpec:
     speed_m_s: float = 0.0
     dir_from_deg: float = 0.0
     turbulence: str = "none"
+
+
+def _int16(value: float) -> int:
+    """Rounded and clamped to the int16 fields of HIL_STATE_QUATERNION."""
+    return max(-32767, min(32767, int(round(value))))
 
 
 def make_plant(kind: str, seed: int, wind: WindSpec):
@@ -166,6 +172,7 @@ class World:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         slot.conn = conn
         slot.encoder = Encoder(0, 0, PLANT_TO_AUTOPILOT)
+        slot.pack_sensor = slot.encoder.packer(mavlink.MAVLink_hil_sensor_message)
         slot.decoder = Decoder(AUTOPILOT_TO_PLANT)
         slot.awaiting_reply = False
         slot.truth_period_steps = self._truth_period(slot, 0.0)      # a new autopilot: default rate
@@ -274,8 +281,8 @@ class World:
                     [1.0, 0.0, 0.0, 0.0], mavlink.LANDING_TARGET_TYPE_VISION_FIDUCIAL, 1)
         (ax, ay, az), (gx, gy, gz), (mx, my, mz), press_hpa, press_alt, temp = \
             slot.sensors.imu(truth, slot.period_steps * self.dt)
-        sensor = pack(mavlink.MAVLink_hil_sensor_message, time_usec, ax, ay, az, gx, gy, gz, mx, my, mz,
-                      press_hpa, 0.0, press_alt, temp, HIL_SENSOR_FIELDS, 0)
+        sensor = slot.pack_sensor(time_usec, ax, ay, az, gx, gy, gz, mx, my, mz, press_hpa, 0.0, press_alt, temp,
+                                  HIL_SENSOR_FIELDS, 0)
         if self._send(slot, batch + sensor if batch else sensor):
             slot.awaiting_reply = True
             slot.asked_at_wall = time.monotonic()
@@ -313,14 +320,14 @@ class World:
     def _truth_message(self, slot: _Slot, time_usec: int):
         t = slot.plant.truth
         lat, lon, alt = self.frame.to_geodetic(*t.pos_ned_m)
-        f = t.specific_force_body_m_s2
-        clamp16 = lambda v: max(-32767, min(32767, int(round(v))))
-        speed = math.sqrt(sum(v * v for v in t.vel_ned_m_s))
+        vn, ve, vd = t.vel_ned_m_s
+        fx, fy, fz = t.specific_force_body_m_s2
+        speed_cm_s = _int16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100)
         return (
-            mavlink.MAVLink_hil_state_quaternion_message, time_usec, list(t.quat_wxyz), *t.omega_body_rad_s,
+            mavlink.MAVLink_hil_state_quaternion_message, time_usec, t.quat_wxyz, *t.omega_body_rad_s,
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            *(clamp16(v * 100) for v in t.vel_ned_m_s), clamp16(speed * 100), clamp16(speed * 100),
-            *(clamp16(a / 9.80665 * 1000) for a in f))
+            _int16(vn * 100), _int16(ve * 100), _int16(vd * 100), speed_cm_s, speed_cm_s,
+            _int16(fx / 9.80665 * 1000), _int16(fy / 9.80665 * 1000), _int16(fz / 9.80665 * 1000))
 
     def _await_replies(self):
         waiting = [s for s in self.slots if s.awaiting_reply]

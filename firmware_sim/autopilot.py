@@ -384,8 +384,9 @@ class Autopilot:
     def step(self, sensor):
         """One control cycle, run for each HIL_SENSOR: estimate, command, actuate, report."""
         started = time.perf_counter()
-        dt = 0.01 if self.last_sensor_t is None else max(sensor.time_usec * 1e-6 - self.last_sensor_t, 1e-4)
-        self.last_sensor_t = sensor.time_usec * 1e-6
+        now_s = sensor.time_usec * 1e-6
+        dt = 0.01 if self.last_sensor_t is None else max(now_s - self.last_sensor_t, 1e-4)
+        self.last_sensor_t = now_s
         self.clock.advance(sensor.time_usec)
         self.steps += 1
         if not self.state.plant_ok:
@@ -393,11 +394,15 @@ class Autopilot:
             if self.plant_lost_reported:
                 self.statustext("Simulator link restored", 5)
                 self.plant_lost_reported = False
-        self.plant.want_truth_every_cycle(bool(self.params["SITL_EST_TRUTH"]), dt)
+        wants_truth = bool(self.params["SITL_EST_TRUTH"])
+        if wants_truth != self.plant.truth_every_cycle:
+            self.plant.want_truth_every_cycle(wants_truth, dt)
         self.est.update(sensor, self.pending_gps, self.last_truth, self.clock.sim_s)
         self.pending_gps = None
-        self.commander.ensure_home()
-        self.commander.check_failsafes()
+        if self.state.home is None:
+            self.commander.ensure_home()
+        if self.state.armed:
+            self.commander.check_failsafes()
         if self.autostart:
             self._autostart()
         if self.setpoint is None or not self.state.armed or self.controller.wants_setpoint():

@@ -18,7 +18,7 @@ class PlantLink:
         self.sysid = sysid
         self.log = log
         self.sock = None
-        self.encoder = self.decoder = None
+        self.encoder = self.decoder = self.pack_actuators = None
         self.next_attempt_wall = 0.0
         self.connected_once = False
         self.tap = None             # callable(link_name, "in" | "out", raw bytes): the recorder's copy
@@ -43,6 +43,7 @@ class PlantLink:
         sock.setblocking(False)
         self.sock = sock
         self.encoder = Encoder(self.sysid, 1, AUTOPILOT_TO_PLANT)
+        self.pack_actuators = self.encoder.packer(mavlink.MAVLink_hil_actuator_controls_message)
         self.decoder = Decoder(PLANT_TO_AUTOPILOT)
         self.truth_every_cycle = False
         self.log(f"[plant] connected to simulator at {self.address[0]}:{self.address[1]}")
@@ -66,7 +67,7 @@ class PlantLink:
 
     def send_actuators(self, time_usec, controls, armed):
         mode = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-        self._send(self.encoder.pack(mavlink.MAVLink_hil_actuator_controls_message, time_usec, controls, mode, 0))
+        self._send(self.pack_actuators(time_usec, controls, mode, 0))
 
     def want_truth_every_cycle(self, wanted: bool, cycle_s: float):
         """Ask the simulator for HIL_STATE_QUATERNION with every HIL_SENSOR (or back to its default)."""

@@ -31,6 +31,7 @@ class _Spec:
         self.crc_extra = bytes([cls.crc_extra])
         self.unpacker = cls.unpacker
         self.size = cls.unpacker.size
+        self.zeros = bytes(self.size)            # what MAVLink 2 truncation took off the end
         # Where each declared field sits in the flat wire-order tuple.
         slots = {}
         i = 0
@@ -83,10 +84,9 @@ class Decoder:
     def feed(self, data):
         """Records of the known message types completed by `data`, in arrival order.
 
-        Parsed where it lies: a read of whole frames (the lockstep case) is never copied."""
+        Parsed where it lies: a read of whole frames (the lockstep case) is not copied into a buffer."""
         if self.pending:
             data = self.pending + data
-        view = memoryview(data)
         out = []
         pos = 0
         end = len(data)
@@ -106,7 +106,8 @@ class Decoder:
                 pos = start + 1               # not ours (or noise): resynchronise byte by byte
                 continue
             crc_end = start + 10 + length
-            crc = _crc16(spec.crc_extra, _crc16(view[start + 1:crc_end], 0xFFFF))
+            checked = data[start + 1:crc_end]          # header after STX, and the payload
+            crc = _crc16(spec.crc_extra, _crc16(checked, 0xFFFF))
             if crc != data[crc_end] | (data[crc_end + 1] << 8) or length > spec.size:
                 self.bad_frames += 1
                 pos = start + 1               # resynchronise on the next start byte
@@ -114,30 +115,45 @@ class Decoder:
             if length == spec.size:
                 flat = spec.unpacker.unpack_from(data, start + 10)
             else:                             # MAVLink 2 trims trailing zeros
-                flat = spec.unpacker.unpack(bytes(view[start + 10:crc_end]) + bytes(spec.size - length))
+                flat = spec.unpacker.unpack(checked[9:] + spec.zeros[length:])
             record = spec.record(flat)
             record._source = (data[start + 5], data[start + 6])
             out.append(record)
             pos = start + frame_len
-        self.pending = bytes(view[pos:]) if pos < end else b""
+        self.pending = data[pos:] if pos < end else b""
         return out
 
 
 class Encoder:
     def __init__(self, sysid, compid, classes):
-        self.sysid, self.compid = sysid, compid
+        self.sysid, self.compid = sysid, compid       # fixed for the encoder's life
         self.seq = 0
-        self.specs = {cls.id: _Spec(cls) for cls in classes}
+        self.packers = {cls.id: self._make_packer(_Spec(cls)) for cls in classes}
 
     def pack(self, cls, *values):
         """Frame one message; `values` in the message's declared field order (arrays as lists)."""
-        spec = self.specs[cls.id]
-        payload = spec.unpacker.pack(*spec.to_wire(values)).rstrip(b"\0") or b"\0"   # MAVLink 2 truncation
-        header = HEADER.pack(STX_V2, len(payload), 0, 0, self.seq, self.sysid, self.compid,
-                             cls.id & 0xFFFF, cls.id >> 16)
-        self.seq = (self.seq + 1) & 0xFF
-        crc = _crc16(spec.crc_extra, _crc16(payload, _crc16(header[1:], 0xFFFF)))
-        return header + payload + _CRC.pack(crc)
+        return self.packers[cls.id](*values)
+
+    def packer(self, cls):
+        """The framing function of one message type, for a hot path: packer(cls)(*values) is
+        pack(cls, *values) without looking the type up (the sequence number is shared)."""
+        return self.packers[cls.id]
+
+    def _make_packer(self, spec):
+        pack_payload, to_wire = spec.unpacker.pack, spec.to_wire
+        in_wire_order = spec.cls.fieldnames == spec.cls.ordered_fieldnames and not any(spec.cls.array_lengths)
+        extra, sysid, compid = spec.crc_extra, self.sysid, self.compid
+        msgid_lo, msgid_hi = spec.msg_id & 0xFFFF, spec.msg_id >> 16
+        header_pack, crc_pack = HEADER.pack, _CRC.pack
+
+        def frame(*values):
+            payload = pack_payload(*(values if in_wire_order else to_wire(values)))
+            payload = payload.rstrip(b"\0") or b"\0"                  # MAVLink 2 truncation
+            seq = self.seq
+            self.seq = (seq + 1) & 0xFF
+            header = header_pack(STX_V2, len(payload), 0, 0, seq, sysid, compid, msgid_lo, msgid_hi)
+            return header + payload + crc_pack(_crc16(extra, _crc16(payload, _crc16(header[1:], 0xFFFF))))
+        return frame
 
 
 PLANT_TO_AUTOPILOT = (mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_gps_message,

@@ -1,10 +1,13 @@
 """The world's end of the plant link, driven by a hand-written autopilot over a real TCP socket:
 the lockstep exchange rate, the ground truth's default rate and SET_MESSAGE_INTERVAL for it, and
-COMMAND_ACK for commands on the link (DESIGN section 3)."""
+COMMAND_ACK for commands on the link (DESIGN section 3). And the autopilot's end when its world
+vanishes and a new one comes up."""
 import contextlib
 import math
 import os
 import socket
+import subprocess
+import sys
 import threading
 import time
 
@@ -13,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from bridge.ports import ports_for  # noqa: E402
 from bridge.world import TRUTH_DEFAULT_RATE_HZ, VehicleSpec, World  # noqa: E402
+from tests.bench.harness import ROOT, process_cpu_s  # noqa: E402
 
 HIL_STATE_QUATERNION = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
 
@@ -127,3 +131,33 @@ def test_rover_world_steps_at_its_sensor_rate_with_truth_every_cycle():
         assert {b - a for (a, _), (b, _) in zip(cycles, cycles[1:])} == {20000}
         assert truth_per_cycle(cycles) == 1.0                  # 50 Hz: the default rate
         assert world.slots[0].plant.speed_m_s > 0.5, "the plant moved under the held controls"
+
+
+def test_autopilot_idles_while_the_world_is_gone_and_reconnects(tmp_path):
+    """The autopilot's end: the simulator vanishes (its socket closes), the autopilot says so, waits
+    without burning the core, and resumes lockstep with a new world on the same port."""
+    ports = ports_for(0, 64, 15064)
+    cmd = [sys.executable, "-m", "firmware_sim", "--vehicle", "heli", "--instance", str(ports.instance),
+           "--gcs-port", str(ports.gcs_udp), "--param-file", str(tmp_path / "p.json")]
+    lines = []
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    try:
+        for round_ in ("first", "second"):
+            with running_world("heli", 64) as (world, _):
+                deadline = time.monotonic() + 20
+                while world.slots[0].replies < 400 and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                assert world.slots[0].replies >= 400, f"{round_} world: {world.slots[0].replies} replies in 20 s"
+            if round_ == "first":                       # the world is gone: no listener on the port now
+                time.sleep(0.5)
+                cpu0 = process_cpu_s(proc.pid)
+                time.sleep(2.0)
+                idle_cpu_s = process_cpu_s(proc.pid) - cpu0
+                assert idle_cpu_s < 0.4, f"the autopilot used {idle_cpu_s:.2f} s of CPU in 2 s without a simulator"
+        assert proc.poll() is None, "the autopilot exited"
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    text = "".join(lines)
+    assert text.count("[plant] link lost") >= 1 and text.count("[plant] connected to simulator") == 2, text

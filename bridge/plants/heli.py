@@ -131,6 +131,7 @@ class HeliPlant:
         self._aux = np.zeros(phys.N_AUX)
         self._anchors = np.zeros(2 * len(self._contacts))    # friction spring stretch (n, e) per contact point
         self._truth = TruthState()
+        self._split_dt, self._split = None, (1, 0.0)     # the last step's dt and its (substeps, h)
         self.reset()
         phys.warm_up()              # compile (or load from numba's cache) now, not in a lockstep cycle
 
@@ -238,8 +239,10 @@ class HeliPlant:
             return
         lat, lon, ped, col, throttle = _sanitised_controls(controls)
         self._aux[phys.THROTTLE] = throttle
-        substeps = int(math.ceil(dt * self.rate_hz / 1.5 - 1e-9)) if dt * self.rate_hz > 1.5 else 1
-        h = dt / substeps
+        if dt != self._split_dt:                  # the world's step rarely changes: split it once
+            substeps = int(math.ceil(dt * self.rate_hz / 1.5 - 1e-9)) if dt * self.rate_hz > 1.5 else 1
+            self._split_dt, self._split = dt, (substeps, dt / substeps)
+        substeps, h = self._split
         servo_cmd = (lat, lon, ped, col)
         for _ in range(substeps):
             self._step_once(servo_cmd, h)
