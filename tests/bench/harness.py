@@ -159,15 +159,15 @@ def top_functions(stats_source, n=8):
 
 
 _ECHO_PEER = r"""
-import selectors, socket, sys
+import select, socket, sys
 sock = socket.create_connection(("127.0.0.1", int(sys.argv[1])))
 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 sock.setblocking(False)
-selector = selectors.DefaultSelector()
-selector.register(sock, selectors.EVENT_READ)
+poller = select.poll()
+poller.register(sock.fileno(), select.POLLIN)
 reply = bytes(int(sys.argv[2]))
 while True:
-    selector.select(5.0)
+    poller.poll(5000)
     if not sock.recv(65536):
         break
     sock.sendall(reply)
@@ -178,7 +178,7 @@ def plant_link_floor_us(exchanges=8000, ask_bytes=68, reply_bytes=80):
     """Wall microseconds of one bare lockstep exchange: a frame out, a frame back, over loopback TCP
     between two Python processes on one core, as the world and an autopilot do with HIL_SENSOR and
     HIL_ACTUATOR_CONTROLS but with no work between. The stack's cycle cannot be cheaper."""
-    import selectors
+    import select
     import socket
     server = socket.create_server(("127.0.0.1", 0))
     port = server.getsockname()[1]
@@ -188,13 +188,13 @@ def plant_link_floor_us(exchanges=8000, ask_bytes=68, reply_bytes=80):
         conn, _ = server.accept()
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         conn.setblocking(False)
-        selector = selectors.DefaultSelector()
-        selector.register(conn, selectors.EVENT_READ)
+        poller = select.poll()                  # as both ends of the plant link wait
+        poller.register(conn.fileno(), select.POLLIN)
         ask = bytes(ask_bytes)
         started = time.perf_counter()
         for _ in range(exchanges):
             conn.sendall(ask)
-            selector.select(5.0)
+            poller.poll(5000)
             conn.recv(65536)
         floor_us = (time.perf_counter() - started) / exchanges * 1e6
         conn.close()
@@ -205,3 +205,36 @@ def plant_link_floor_us(exchanges=8000, ask_bytes=68, reply_bytes=80):
         server.close()
         os.sched_setaffinity(0, saved)
     return floor_us
+
+
+def in_process_cycle_us(plan, kind, sim_s, offset=44):
+    """Wall microseconds per world step with the world and a real autopilot in this one process and
+    thread, each HIL_SENSOR answered before the world waits for the reply: the stack's own work, the
+    same sockets and syscalls, and no hand-over between processes. (stack cycle - this) is what the
+    two processes' turns on one core cost."""
+    from firmware_sim.autopilot import Autopilot
+    from missions.formats import read_any
+    ports = ports_for(0, offset, 15000 + offset)
+    tmp = tempfile.mkdtemp(prefix="bench-inproc-")
+    world = World([VehicleSpec(kind, ports.plant_tcp)], speedup=math.inf, log=lambda text: None)
+    ap = Autopilot(kind, ports.sysid, ("127.0.0.1", ports.plant_tcp), ("127.0.0.1", ports.gcs_udp),
+                   ("127.0.0.1", ports.gcs_local), ("127.0.0.1", ports.offboard_udp),
+                   ("127.0.0.1", ports.offboard_local), ("127.0.0.1", ports.gcs_tcp),
+                   param_file=os.path.join(tmp, "p.json"), log=lambda text: None)
+    try:
+        ap.load_plan(read_any(plan))
+        ap.autostart = True
+        ap.plant.try_connect(time.monotonic())
+        world.wait_for_autopilots(10)
+        world_wait = world._await_replies
+
+        def autopilot_then_wait():          # the autopilot's turn, then the world's (non-blocking) wait
+            ap.handle_plant()
+            world_wait()
+        world._await_replies = autopilot_then_wait
+        started = time.perf_counter()
+        world.run(duration_s=sim_s)
+        return (time.perf_counter() - started) / world.step_count * 1e6
+    finally:
+        ap.close()
+        world.close()

@@ -201,7 +201,7 @@ def stack_rtf(quick):
     from geodesy import LocalFrame
     from missions.formats import Plan, PlanItem, write_plan
 
-    from .harness import Run, median_of_three, plant_link_floor_us, top_functions
+    from .harness import Run, in_process_cycle_us, median_of_three, plant_link_floor_us, top_functions
     home = (39.6766, -104.9619, 1640.0)
     lat, lon, _ = LocalFrame(*home).to_geodetic(0.0, 0.0, 0.0)
     plan = Plan(items=[PlanItem(22, 3, [0, 0, 0, math.nan, lat, lon, 5.0]),
@@ -233,6 +233,10 @@ def stack_rtf(quick):
     cycle_us = 1e6 * run.wall_s / (sim_s * 400)
     print(f"  {'baseline: bare plant-link exchange':<44} {floor_us:6.1f} us  (two processes, one core, no work: "
           f"at most {1e6 / (400 * floor_us):.0f}x); a stack cycle takes {cycle_us:.0f} us = {cycle_us / floor_us:.1f} of them")
+    alone_us = in_process_cycle_us(path, "heli", sim_s / 2)
+    print(f"  {'the same cycle in one process':<44} {alone_us:6.1f} us  (world and autopilot interleaved in one "
+          f"thread, same sockets: {1e6 / (400 * alone_us):.1f}x); the hand-over between processes costs "
+          f"{cycle_us - alone_us:.0f} us")
     prof = Run(path, seed=0, kind="heli", offset=43, profile=True).run(15, profile=True)
     prof.close()
     print("  profile, world process (tottime, top 6):")
