@@ -83,6 +83,16 @@ class HeliSim:
     def euler(self):
         return quat_to_euler(self.plant.quat)
 
+    def truth_in_est_frame(self):
+        """The plant's position in the estimator's NED frame, through geodetic coordinates. Targets
+        are given in that frame, which is anchored where the first GPS fix put the vehicle, not at
+        the world's home: comparing the truth's world NED with them would count the first fix's
+        error as a position error of every later moment."""
+        frame = self.est.frame
+        if frame is None:
+            return list(self.plant.pos)
+        return list(frame.to_ned(*self.sensors.frame.to_geodetic(*self.plant.pos)))
+
 
 def climb(sim, alt_m, rate=1.5):
     """Trajectory setpoints of a vertical ramp from here to alt_m above, with velocity feed-forward;
@@ -135,7 +145,8 @@ def take_off(sim, alt_m=HOVER_ALT_M, hold_s=4.0, log=None):
 
 
 def hover_errors(sim, target, seconds, sp=None, gps_error=None):
-    """Horizontal truth error, horizontal estimate-vs-target error, altitude error, every 10th step
+    """Horizontal truth error, horizontal estimate-vs-target error, altitude error (the truth in the
+    targets' frame: HeliSim.truth_in_est_frame), every 10th step
     (and, into gps_error, the GPS's own correlated horizontal error at the same moments)."""
     sp = sp or Setpoint("trajectory", target_ned=target, yaw_rad=0.0)
     h, own, v = [], [], []
@@ -144,7 +155,7 @@ def hover_errors(sim, target, seconds, sp=None, gps_error=None):
     def each(s):
         count[0] += 1
         if count[0] % 10 == 0:
-            p = s.plant.pos
+            p = s.truth_in_est_frame()
             h.append(math.hypot(p[0] - target[0], p[1] - target[1]))
             own.append(math.hypot(s.est.pos[0] - target[0], s.est.pos[1] - target[1]))
             v.append(p[2] - target[2])
@@ -265,7 +276,8 @@ def test_heading_step_90deg(airborne):
 
     def each(s):
         yaws.append(math.degrees(s.euler()[2]))
-        pos_err.append(math.hypot(s.plant.pos[0] - target[0], s.plant.pos[1] - target[1]))
+        p = s.truth_in_est_frame()
+        pos_err.append(math.hypot(p[0] - target[0], p[1] - target[1]))
     sim.run(Setpoint("trajectory", target_ned=target, yaw_rad=math.pi / 2), 5.0, each)
     overshoot = max(yaws) - 90.0
     final = max(abs(y - 90.0) for y in yaws[-400:])
@@ -283,10 +295,11 @@ def test_waypoint_leg_20m_at_5m_s(airborne):
     cross, speeds = [], []
 
     def each(s):
-        cross.append(s.plant.pos[1] - target[1])           # the leg runs north: cross-track is east
+        cross.append(s.truth_in_est_frame()[1] - target[1])    # the leg runs north: cross-track is east
         speeds.append(s.plant.vel[0])
     sim.run(sp, total + 4.0, each)
-    along_err = abs(sim.plant.pos[0] - end[0])
+    final = sim.truth_in_est_frame()
+    along_err = abs(final[0] - end[0])
     xt = rms(cross)
     print(f"\n[waypoint] cross-track RMS {xt:.3f} m (max {max(map(abs, cross)):.3f}), peak speed "
           f"{max(speeds):.2f} m/s, end error {along_err:.2f} m")
@@ -294,7 +307,7 @@ def test_waypoint_leg_20m_at_5m_s(airborne):
     # Peak speed: 5.3 m/s with a truth attitude; the estimator's tilt lag in the acceleration phase
     # (see the attitude-step test) adds another ~0.7 m/s.
     assert 4.5 < max(speeds) < 6.5
-    assert along_err < 1.0 and math.hypot(sim.plant.pos[0] - end[0], sim.plant.pos[1] - end[1]) < 2.0
+    assert along_err < 1.0 and math.hypot(final[0] - end[0], final[1] - end[1]) < 2.0
 
 
 def test_landing_detects_touchdown(airborne):
@@ -359,7 +372,8 @@ def test_attitude_step_10deg(airborne, axis):
     assert t_rise <= 0.3
     sim.run(Setpoint("trajectory", target_ned=target, yaw_rad=0.0), 10.0)  # and it recovers to the hover
     assert math.hypot(sim.plant.vel[0], sim.plant.vel[1]) < 0.5
-    assert math.hypot(sim.plant.pos[0] - target[0], sim.plant.pos[1] - target[1]) < 1.5
+    p = sim.truth_in_est_frame()
+    assert math.hypot(p[0] - target[0], p[1] - target[1]) < 1.5
 
 
 def test_nan_and_garbage_setpoints_never_reach_the_outputs(airborne):

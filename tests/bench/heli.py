@@ -100,9 +100,11 @@ def fly_seed(seed, quick):
     sp, total = leg(target, end, 5.0, s.params["MPC_ACC_HOR"], s.t)
     cross = []
     t_start = s.t
-    s.run(sp, total + 3.0, lambda x: cross.append(x.plant.pos[1] - target[1]) if x.t - t_start > 2.0 else None)
+    s.run(sp, total + 3.0,
+          lambda x: cross.append(x.truth_in_est_frame()[1] - target[1]) if x.t - t_start > 2.0 else None)
     out["xtrack"] = rms(cross)
-    out["arrive"] = math.hypot(s.plant.pos[0] - end[0], s.plant.pos[1] - end[1])
+    final = s.truth_in_est_frame()
+    out["arrive"] = math.hypot(final[0] - end[0], final[1] - end[1])
     # landing on the take-off pad with GPS-only guidance
     s = copy.deepcopy(sim)
     landed_at = []
