@@ -12,7 +12,9 @@ clock; the epoch is in the "coopsitl.run" metadata record as sim_epoch_ns.
 
 Crash safety: a chunk is closed when it holds CHUNK_BYTES or every CHUNK_INTERVAL_S of wall time,
 and handed to the OS at once, so a SIGKILL loses at most the chunk in progress; records.recover
-rewrites such a file with an index.
+rewrites such a file with an index. Chunks close only between whole batches (a read's raw frames
+with their decoded copies, a truth sample's three views), never inside one: a recovered file holds
+a frame's decoded copy exactly when it holds the frame.
 """
 import json
 import time
@@ -35,7 +37,11 @@ class McapRunWriter:
         self.path = path
         self.frame = frame                  # geodesy.LocalFrame at home, for LocationFix (None: skip)
         self.file = open(path, "wb")
-        self.writer = Writer(self.file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
+        # The library would close a chunk inside a batch once it grows past its chunk_size: it gets
+        # one it never reaches, and _batch_done closes chunks between batches instead.
+        self.writer = Writer(self.file, chunk_size=1 << 62, compression=CompressionType.ZSTD)
+        self.chunk_bytes = chunk_bytes
+        self.bytes_in_chunk = 0
         self.writer.start(profile="", library=LIBRARY)
         self.writer.add_metadata(RUN_METADATA, {k: v if isinstance(v, str) else json.dumps(v)
                                                 for k, v in metadata.items()})
@@ -87,8 +93,9 @@ class McapRunWriter:
         timestamp; one per frame would cost a third more CPU), and one decoded message per frame."""
         key = (sysid, link, direction)
         add = self.writer.add_message
-        add(self.raw_channels.get(key) or self._raw_channel(key), log_ns,
-            frames[0] if len(frames) == 1 else b"".join(frames), wall_ns)
+        raw = frames[0] if len(frames) == 1 else b"".join(frames)
+        add(self.raw_channels.get(key) or self._raw_channel(key), log_ns, raw, wall_ns)
+        size = len(raw)
         self.messages += len(frames)
         for frame in frames:
             decoded = decode_fields(frame)
@@ -96,8 +103,11 @@ class McapRunWriter:
                 continue
             name, fields = decoded
             dkey = (sysid, link, direction, name)
-            add(self.decoded_channels.get(dkey) or self._decoded_channel(dkey), log_ns, to_json(fields), wall_ns)
+            text = to_json(fields)
+            add(self.decoded_channels.get(dkey) or self._decoded_channel(dkey), log_ns, text, wall_ns)
+            size += len(text)
             self.decoded += 1
+        self._batch_done(size)
 
     def add_truth(self, sysid, log_ns, wall_ns, sim_s, t):
         """t: dict with records.tap.TRUTH_FIELDS. Written to 0.1 mm, 1e-6 in the quaternion: 17 digits
@@ -105,19 +115,28 @@ class McapRunWriter:
         t = {k: round(v, TRUTH_DIGITS.get(k, 4)) for k, v in t.items()}
         q = (t["qw"], t["qx"], t["qy"], t["qz"])
         state = dict(t, t_s=round(sim_s, 6), yaw_deg=round(foxglove.yaw_deg(*q), 4))
-        self.writer.add_message(self._truth_channel(sysid, "state", foxglove.TRUTH_STATE), log_ns,
-                                to_json(state), wall_ns)
         stamp = foxglove.stamp(log_ns)
-        pose = {"timestamp": stamp, "frame_id": foxglove.ENU_FRAME,
-                "pose": foxglove.enu_pose(t["north_m"], t["east_m"], t["down_m"], q)}
-        self.writer.add_message(self._truth_channel(sysid, "pose", foxglove.POSE_IN_FRAME), log_ns,
-                                to_json(pose), wall_ns)
+        views = [("state", foxglove.TRUTH_STATE, state),
+                 ("pose", foxglove.POSE_IN_FRAME, {"timestamp": stamp, "frame_id": foxglove.ENU_FRAME,
+                  "pose": foxglove.enu_pose(t["north_m"], t["east_m"], t["down_m"], q)})]
         if self.frame is not None:
             lat, lon, alt = self.frame.to_geodetic(t["north_m"], t["east_m"], t["down_m"])
-            fix = {"timestamp": stamp, "frame_id": f"vehicle{sysid}", "latitude": round(lat, 9),
-                   "longitude": round(lon, 9), "altitude": round(alt, 4), "position_covariance": [0.0] * 9, "position_covariance_type": 0}
-            self.writer.add_message(self._truth_channel(sysid, "location", foxglove.LOCATION_FIX), log_ns,
-                                    to_json(fix), wall_ns)
+            views.append(("location", foxglove.LOCATION_FIX, {
+                "timestamp": stamp, "frame_id": f"vehicle{sysid}", "latitude": round(lat, 9),
+                "longitude": round(lon, 9), "altitude": round(alt, 4), "position_covariance": [0.0] * 9,
+                "position_covariance_type": 0}))
+        size = 0
+        for what, schema, record in views:
+            text = to_json(record)
+            self.writer.add_message(self._truth_channel(sysid, what, schema), log_ns, text, wall_ns)
+            size += len(text)
+        self._batch_done(size)
+
+    def _batch_done(self, size):
+        """A whole batch is in: close the chunk if it has reached chunk_bytes (uncompressed payload)."""
+        self.bytes_in_chunk += size
+        if self.bytes_in_chunk >= self.chunk_bytes:
+            self._close_chunk()
 
     def tick(self):
         """Close the chunk in progress once it is CHUNK_INTERVAL_S old, and hand the file to the OS."""
@@ -128,6 +147,7 @@ class McapRunWriter:
         self.file.flush()
 
     def _close_chunk(self):
+        self.bytes_in_chunk = 0
         if hasattr(self.writer, "flush"):           # newer mcap: public API
             self.writer.flush()
         else:

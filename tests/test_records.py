@@ -262,6 +262,32 @@ def write_chunked_mcap(path, count=3000):
     writer.close()
 
 
+def test_a_chunk_never_splits_a_frame_from_its_decoded_copy(tmp_path):
+    """Cut after any complete chunk, at any chunk size: the recovered file has as many decoded
+    messages as raw frames (a chunk closed between the two would leave a frame without its copy)."""
+    for chunk_bytes in range(900, 1300, 23):              # boundaries fall on raw and on decoded records
+        path = str(tmp_path / f"c{chunk_bytes}.mcap")
+        writer = McapRunWriter(path, {"sim_epoch_ns": 0}, chunk_bytes=chunk_bytes, chunk_interval_s=1e9)
+        mav = packer()
+        for i in range(200):
+            frame = M.MAVLink_attitude_message(i, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0).pack(mav)
+            writer.add_frames(1, "gcs", "out", i * 1_000_000, i, [frame])
+        writer.close()
+        with open(path, "rb") as f:
+            chunks = make_reader(f).get_summary().chunk_indexes
+        data = open(path, "rb").read()
+        for chunk in chunks[1:4]:
+            broken = str(tmp_path / "cut.mcap")
+            with open(broken, "wb") as f:
+                f.write(data[:chunk.chunk_start_offset + chunk.chunk_length])
+            with open(recover(broken).output, "rb") as f:
+                summary = make_reader(f).get_summary()
+            counts = {"raw": 0, "decoded": 0}
+            for cid, channel in summary.channels.items():
+                counts[channel.metadata["content"]] += summary.statistics.channel_message_counts.get(cid, 0)
+            assert counts["raw"] == counts["decoded"] > 0, f"chunk_bytes {chunk_bytes}: {counts}"
+
+
 def test_recovery_keeps_every_message_up_to_the_last_complete_chunk(tmp_path):
     intact = str(tmp_path / "intact.mcap")
     write_chunked_mcap(intact)
