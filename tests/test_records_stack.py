@@ -316,6 +316,7 @@ def test_mavproxy_watches_a_replayed_mission(tmp_path):
     from tests import golden
     port = 15079
     state = str(tmp_path / "mavproxy")
+    replayed = [m.raw for m in open_recording(golden.golden_tlog()).messages(direction="out", start_s=WATCH_FROM_S)]
     proxy = subprocess.Popen([sys.executable, os.path.join(os.path.dirname(sys.executable), "mavproxy.py"),
                               "--master", f"udpin:127.0.0.1:{port}", "--non-interactive", "--nowait",
                               "--state-basedir", state], cwd=str(tmp_path), stdout=subprocess.PIPE,
@@ -331,7 +332,13 @@ def test_mavproxy_watches_a_replayed_mission(tmp_path):
                               capture_output=True, text=True, timeout=60)
         assert done.returncode == 0, done.stderr
         wait_for(lambda: any("waypoint 9" in ln for ln in lines), 10, "MAVProxy seeing the last waypoint")
-        time.sleep(0.5)
+        # MAVProxy writes its tlog from a queue: give it time to write what it has received (the
+        # comparison below still fails if it lost packets).
+        try:
+            wait_for(lambda: len(_vehicle_frames(os.path.join(state, "mav.tlog"))) >= len(replayed), 10,
+                     "MAVProxy's tlog catching up")
+        except AssertionError:
+            pass
     finally:
         proxy.terminate()
         try:
@@ -341,6 +348,12 @@ def test_mavproxy_watches_a_replayed_mission(tmp_path):
         reader.join(timeout=5)
     text = "".join(lines)
     assert "online system 1" in text and "ARMED" in text and "waypoint 8" in text, text[-2000:]
-    replayed = [m.raw for m in open_recording(golden.golden_tlog()).messages(direction="out", start_s=WATCH_FROM_S)]
-    logged = [f for _, f in read_tlog(os.path.join(state, "mav.tlog")) if header(f)[1] == 1]
+    logged = _vehicle_frames(os.path.join(state, "mav.tlog"))
     assert logged == replayed, "MAVProxy's own tlog must hold exactly the replayed packets"
+
+
+def _vehicle_frames(tlog):
+    """The frames from system 1 in a tlog (what MAVProxy logged of the vehicle); [] before it exists."""
+    if not os.path.exists(tlog):
+        return []
+    return [f for _, f in read_tlog(tlog) if header(f)[1] == 1]
