@@ -235,10 +235,10 @@ def stack_rtf(quick):
     cycle_us = 1e6 * run.wall_s / (sim_s * 400)
     print(f"  {'baseline: bare plant-link exchange':<44} {floor_us:6.1f} us  (two processes, one core, no work: "
           f"at most {1e6 / (400 * floor_us):.0f}x); a stack cycle takes {cycle_us:.0f} us = {cycle_us / floor_us:.1f} of them")
-    alone_us = in_process_cycle_us(path, "heli", sim_s / 2)
-    print(f"  {'the same cycle in one process':<44} {alone_us:6.1f} us  (world and autopilot interleaved in one "
-          f"thread, same sockets: {1e6 / (400 * alone_us):.1f}x); the hand-over between processes costs "
-          f"{cycle_us - alone_us:.0f} us")
+    alone_us = statistics.median(in_process_cycle_us(path, "heli", sim_s / 3) for _ in range(3))
+    print(f"  {'the same cycle in one process (median of 3)':<44} {alone_us:6.1f} us  (world and autopilot "
+          f"interleaved in one thread, same sockets: {1e6 / (400 * alone_us):.1f}x); the stack's cycle less this, "
+          f"the cost of the two processes' turns: {cycle_us - alone_us:.0f} us")
     prof = Run(path, seed=0, kind="heli", offset=43, profile=True).run(15, profile=True)
     prof.close()
     print("  profile, world process (tottime, top 6):")
