@@ -14,7 +14,6 @@ autopilot detects the plant-link loss itself. Such worlds need a finite speed-up
 import math
 import select
 import socket
-import sys
 import time
 from dataclasses import dataclass, field
 

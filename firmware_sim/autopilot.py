@@ -3,10 +3,8 @@ estimates, runs guidance and control, writes actuators back, and serves every GC
 microservice on its links. Single-threaded: one poll loop, so no locks and a deterministic order.
 """
 import math
-import os
 from collections import deque
 import select
-import signal
 import time
 
 from pymavlink.dialects.v20 import common as mavlink

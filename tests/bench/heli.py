@@ -11,7 +11,6 @@ import os
 import statistics
 import time
 
-from bridge.plants.heli import HeliPlant
 from bridge.wind import Wind
 from firmware_sim.setpoint import Setpoint
 from tests.test_heli_control import (DT, HeliSim, _rate_step, attitude_step, hover_errors, leg, rms,
