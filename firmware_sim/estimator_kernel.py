@@ -144,4 +144,4 @@ def warm_up():
     """Compile (or load from numba's cache) now, not inside the first control cycle."""
     s = new_state()
     sensor_cycle(s, 0.0, 0.0, 0.0, 0.0, 0.0, -GRAVITY, 0.2, 0.0, 0.4, 0.1, 0.0, 0.0, 0.0025, 0.0)
-    correct(s, 2, 0.0, 0.0, 0.04, 1e6)
+    correct(s, 2, 0.0, 0.0, BARO_VARIANCE_M2, NO_MEASUREMENT)
