@@ -255,8 +255,10 @@ def test_loss_delay_scenery_reload_pause_and_restart_are_survived(tmp_path, clus
         assert moving() and lost() == 0
 
         # Pause: frames freeze, RREF keeps streaming. HIL_SENSOR is withheld: the autopilot sees the loss.
-        frozen = rig.plant_ned()
+        # The position is read once the pause has taken effect (pause() returns after it has): a frame the
+        # double stepped between a read and the pause is not a frame stepped while paused.
         rig.pause(True)
+        frozen = rig.plant_ned()
         wait_for(lambda: lost() == 1, 3, lambda: f"no link-lost report during pause; {wire.summary()}")
         assert rig.plant_ned() == frozen
         rig.pause(False)
