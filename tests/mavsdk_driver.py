@@ -33,6 +33,14 @@ class WireRecorder(Recorder):
     def statustexts(self, since=0):
         return [m.text for m in self.of("STATUSTEXT", since)]
 
+    def wait_sim_s(self, seconds, timeout=30.0):
+        """Until `seconds` of the autopilot's (simulated) time have passed on the wire, however fast the
+        machine runs the stack; returns the index of the first message after that moment."""
+        now = self.wait("GLOBAL_POSITION_INT", timeout=timeout).time_boot_ms
+        self.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms >= now + seconds * 1000.0, timeout,
+                  what=f"GLOBAL_POSITION_INT {seconds:g} s of simulated time later")
+        return self.mark()
+
     def summary(self):
         reached = [m.seq for m in self.of("MISSION_ITEM_REACHED")]
         return (f"wire: {super().summary()}; MISSION_ITEM_REACHED seqs {reached}; "

@@ -336,17 +336,17 @@ def test_refusals_in_flight_and_commands_during_landing(gcs_for):
              what="landed_state LANDING")
     gcs.wait_alt(lambda a: a < 8.5, 20.0, "the descent below 8.5 m")
     gcs.expect(cmd.MAV_CMD_NAV_TAKEOFF, cmd.MAV_RESULT_DENIED, 0, 0, 0, NAN, NAN, NAN, 10.0, text="already flying",
-               settle=0.4)
+               settle=0.15)
     lat, lon = offset_deg(10, 10)
     gcs.expect(cmd.MAV_CMD_DO_REPOSITION, cmd.MAV_RESULT_DENIED, -1, 0, 0, NAN, as_int=True,
                frame=cmd.MAV_FRAME_GLOBAL_INT, x=round(lat * 1e7), y=round(lon * 1e7), z=HOME[2] + 5,
-               text="not in hold mode", settle=0.4)
-    gcs.expect(cmd.MAV_CMD_NAV_LAND, cmd.MAV_RESULT_ACCEPTED, 0, 0, 0, NAN, NAN, NAN, NAN, settle=0.4)
+               text="not in hold mode", settle=0.15)
+    gcs.expect(cmd.MAV_CMD_NAV_LAND, cmd.MAV_RESULT_ACCEPTED, 0, 0, 0, NAN, NAN, NAN, NAN, settle=0.15)
     hb = gcs.heartbeat()
     assert px4_mode(hb.custom_mode) == (AUTO, SUB_LAND), f"refusals mid-descent changed the mode: {hb}"
     low = gcs.rel_alt()
     assert 1.0 < low < 8.5, f"the landing went on too fast or not at all: at {low:.2f} m"
-    gcs.expect(cmd.MAV_CMD_NAV_RETURN_TO_LAUNCH, cmd.MAV_RESULT_ACCEPTED, settle=0.4)
+    gcs.expect(cmd.MAV_CMD_NAV_RETURN_TO_LAUNCH, cmd.MAV_RESULT_ACCEPTED, settle=0.15)
     gcs.wait_mode(SUB_RTL)
     top = gcs.wait_alt(lambda a: a > 11.5, 20.0, "the RTL climb back to RTL_RETURN_ALT 12 m")
     print(f"RTL mid-descent at {low:.2f} m: climbed back to {top.relative_alt / 1000:.2f} m")
@@ -398,15 +398,18 @@ def test_plant_link_lost_and_restored(gcs_for):
         time.sleep(max(0.0, 3.0 - (time.monotonic() - stopped_at)))
         beats = gcs.since(mark, "HEARTBEAT")
         assert len(beats) >= 2, f"only {len(beats)} HEARTBEATs in {time.monotonic() - stopped_at:.1f} s of stop"
-        assert all(hb.system_status == cmd.MAV_STATE_CRITICAL for hb in beats[1:]), \
+        # Heartbeats already in flight when the world stopped may still say STANDBY; none after the report.
+        stopped = gcs.since(mark)
+        after_report = [m for m in stopped[stopped.index(lost) + 1:] if m.get_type() == "HEARTBEAT"]
+        assert after_report and all(hb.system_status == cmd.MAV_STATE_CRITICAL for hb in after_report), \
             f"HEARTBEAT system_status during the stop: {[hb.system_status for hb in beats]}"
         streamed = len(gcs.since(mark, "SYS_STATUS")) - 1          # less the one we asked for
         print(f"during the stop: {len(beats)} HEARTBEATs (status {[hb.system_status for hb in beats]}), "
               f"{streamed} SYS_STATUS streamed unasked")
     finally:
+        mark = gcs.mark()               # before the world runs again: the restore may be reported at once
         os.kill(world, signal.SIGCONT)
     stop_s = time.monotonic() - stopped_at
-    mark = gcs.mark()
     gcs.wait("STATUSTEXT", lambda m: "Simulator link restored" in m.text, 5.0, since=mark,
              what="STATUSTEXT 'Simulator link restored'")
     gcs.heartbeat(lambda hb: hb.system_status == cmd.MAV_STATE_STANDBY, 5.0, "HEARTBEAT back to STANDBY")

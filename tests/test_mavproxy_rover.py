@@ -96,9 +96,9 @@ def test_mavproxy_arm_wp_load_list_param_and_mission(rover_stack, tmp_path):
         gcs.wait_ready()
         param_count = read_param(gcs, "MPC_XY_CRUISE").param_count
 
-        started = time.monotonic()
         mp = MavProxy(rover_stack.tcp_url(), tmp_path)
         m = mp.expect(r"Detected vehicle (\d+):(\d+)", 20, what="Detected vehicle")
+        started = time.monotonic()          # MAVProxy's own start-up (2-5 s on a loaded machine) is not timed
         assert (int(m.group(1)), int(m.group(2))) == (sysid, 1), f"MAVProxy picked {m.group(0)}, expected {sysid}:1"
         # Parameters: MAVProxy tries MAVLink FTP first; the vehicle NAKs it, so the PARAM_REQUEST_LIST
         # fallback should finish well before FTP's ~11 s timeout (reference 7, 1.4 item 4).

@@ -220,18 +220,18 @@ def test_takeoff_goto_hold_orbit_hold_and_land(stack_factory):
         # --- hold() ends the orbit: the helicopter brakes and stays where it is ----------------------------
         action.hold()
         wait_mode(telemetry, FlightMode.HOLD, wire=wire)
-        time.sleep(2.0)         # ~8-10 s simulated to brake from 3 m/s
+        wire.wait_sim_s(8.0)            # braking from 3 m/s
         mark = wire.mark()
-        time.sleep(2.0)
+        wire.wait_sim_s(8.0)
         still = wire.of("GLOBAL_POSITION_INT", mark)
         assert still, "no GLOBAL_POSITION_INT on the wire while holding"
         spread = max(distance_m(m.lat * 1e-7, m.lon * 1e-7, still[0].lat * 1e-7, still[0].lon * 1e-7)
                      for m in still)
         speed = max(math.hypot(m.vx, m.vy) / 100.0 for m in still)
-        report.append(f"hold after orbit: moved {spread:.2f} m in 2 s wall, max speed {speed:.2f} m/s")
+        report.append(f"hold after orbit: moved {spread:.2f} m in 8 s simulated, max speed {speed:.2f} m/s")
         if not (spread < POS_TOL_M and speed < 1.0):
-            deferred.append(f"hold() after do_orbit did not stop the orbit: moved {spread:.1f} m in 2 s wall "
-                            f"(~8-10 s sim), max speed {speed:.1f} m/s, swept "
+            deferred.append(f"hold() after do_orbit did not stop the orbit: moved {spread:.1f} m in 8 s "
+                            f"simulated, max speed {speed:.1f} m/s, swept "
                             f"{swept_angle_deg(still, *centre):.0f} deg about the orbit centre; {wire.summary()}")
 
         # --- land() where it is ------------------------------------------------------------------------
@@ -424,7 +424,7 @@ def test_offboard_position_and_velocity_then_land(stack_factory):
 
         # Velocity setpoint: 2 m/s east, level.
         offboard.set_velocity_ned(VelocityNedYaw(0.0, 2.0, 0.0, 0.0))
-        time.sleep(1.5)                                       # ~7 s simulated: past the acceleration
+        wire.wait_sim_s(7.0)                                  # past the acceleration
         samples = []
         for _ in range(10):
             samples.append(telemetry.velocity_ned())
@@ -441,12 +441,12 @@ def test_offboard_position_and_velocity_then_land(stack_factory):
         offboard.stop()
         wait_mode(telemetry, FlightMode.HOLD, wire=wire)
         assert not offboard.is_active(), "offboard.is_active() still true after stop()"
-        time.sleep(2.0)
+        wire.wait_sim_s(8.0)                                  # braking from 2 m/s
         p0 = telemetry.position()
-        time.sleep(2.0)
+        wire.wait_sim_s(8.0)
         moved = dist_to(telemetry.position(), p0.latitude_deg, p0.longitude_deg)
-        report.append(f"hold after offboard: moved {moved:.2f} m in 2 s wall")
-        assert moved < 1.0, f"after offboard.stop() the helicopter kept moving ({moved:.1f} m in 2 s wall)"
+        report.append(f"hold after offboard: moved {moved:.2f} m in 8 s simulated")
+        assert moved < 1.0, f"after offboard.stop() the helicopter kept moving ({moved:.1f} m in 8 s simulated)"
         assert telemetry.in_air(), "fell out of the air after offboard.stop()"
         assert not any("Offboard setpoints lost" in t for t in wire.statustexts()), \
             f"offboard-loss failsafe fired: {wire.statustexts()}"

@@ -36,12 +36,18 @@ def offset_deg(north_m, east_m):
 def upload(gcs, items, mission_type=0, stop_after=None):
     """Mission upload handshake; returns the final MISSION_ACK type (or None if we stopped early)."""
     ts, tc = gcs.target
+    gcs.drain()
     gcs.mav.mission_count_send(ts, tc, len(items), mission_type)
     sent = 0
+    answered = set()
     while True:
         msg = gcs.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 3)
         assert msg is not None, "vehicle stopped answering the upload"
         if msg.get_type() == "MISSION_ACK":
+            if sent > len(answered):
+                # We were slow and the vehicle asked again (its 0.5 s retry): the repeated last item is acked
+                # again. Take that ACK now, or the next exchange reads it as its own.
+                gcs.recv("MISSION_ACK", 0.5)
             return msg.type
         if stop_after is not None and sent >= stop_after:
             return None
@@ -51,6 +57,7 @@ def upload(gcs, items, mission_type=0, stop_after=None):
         gcs.mav.mission_item_int_send(ts, tc, msg.seq, frame, cmd, int(msg.seq == 0), 1, *p,
                                       int(lat * 1e7), int(lon * 1e7), alt, mission_type)
         sent += 1
+        answered.add(msg.seq)
 
 
 def download(gcs, mission_type=0):
@@ -227,10 +234,12 @@ def test_bad_missions_are_refused_and_old_mission_kept(gcs):
     assert upload(gcs, takeoff) == M.MAV_MISSION_UNSUPPORTED
     # Impossible latitude (x beyond +-90 deg): INVALID_PARAM5_X.
     ts, tc = gcs.target
+    gcs.drain()                     # nothing left over from the exchange before
     gcs.mav.mission_count_send(ts, tc, 1, 0)
     gcs.recv("MISSION_REQUEST_INT", 2)
     gcs.mav.mission_item_int_send(ts, tc, 0, REL, WP, 1, 1, 0, 0, 0, 0, 950_000_000, 0, 0, 0)
     assert gcs.recv("MISSION_ACK", 2).type == M.MAV_MISSION_INVALID_PARAM5_X
+    gcs.drain()                     # nothing left over from the exchange before
     gcs.mav.mission_count_send(ts, tc, 1, 0)
     gcs.recv("MISSION_REQUEST_INT", 2)
     gcs.mav.mission_item_int_send(ts, tc, 0, REL, WP, 1, 1, 0, 0, 0, 0, int(HOME[0] * 1e7), 1_900_000_000, 0, 0)
@@ -239,6 +248,7 @@ def test_bad_missions_are_refused_and_old_mission_kept(gcs):
     far = [(WP, REL, (0, 1, 0, 0), (5000, 0, 0))]
     assert upload(gcs, far) == M.MAV_MISSION_DENIED
     # Unsupported frame.
+    gcs.drain()                     # nothing left over from the exchange before
     gcs.mav.mission_count_send(ts, tc, 1, 0)
     gcs.recv("MISSION_REQUEST_INT", 2)
     gcs.mav.mission_item_int_send(ts, tc, 0, M.MAV_FRAME_LOCAL_NED, WP, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0)

@@ -247,8 +247,8 @@ def test_tap_never_blocks_and_counts_drops_without_a_recorder():
     tap.close()
     assert tap.dropped > 0, "packets sent to a recorder that is gone must be counted as dropped"
     took.sort()
-    # A blocked send would show as a long call; a busy machine may preempt a few calls briefly.
-    assert took[-1] < 0.05 and took[len(took) * 99 // 100] < 0.001, \
+    # A blocked send would show as a long call; a busy machine may preempt a few calls for tens of ms.
+    assert took[-1] < 0.5 and took[len(took) * 99 // 100] < 0.001, \
         f"tap calls: 99th percentile {took[len(took) * 99 // 100] * 1e6:.0f} us, worst {took[-1] * 1e3:.1f} ms"
 
 

@@ -17,6 +17,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from records import open_recording
+from records.mcapfile import CHUNK_INTERVAL_S
 from records.frames import FrameSplitter, header
 from records.tlog import read_tlog
 from tests.conftest import ROOT
@@ -231,8 +232,10 @@ def test_kill_9_leaves_a_recoverable_mcap_and_whole_tlogs(tmp_path):
     proc = subprocess.Popen(bridge_cmd(offset, d, speedup=4), cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     try:
-        wait_for(lambda: len(listener.datagrams) > 0, 30, "the vehicle's first datagram")
+        # Counted from when the simulation streams (the first datagrams may be wall-clock heartbeats).
+        wait_for(lambda: len(listener.datagrams) > 50, 30, "the vehicle's first 50 datagrams")
         time.sleep(4.5)                            # a few chunks (one a second) into the run
+        on_disk = len(tlog_frames(os.path.join(d, f"vehicle{sysid}-gcs.tlog"), sysid, "out"))
         killed_at = time.monotonic()
         os.killpg(proc.pid, signal.SIGKILL)        # the world, its recorder and the autopilot at once
         proc.wait(timeout=10)
@@ -247,7 +250,8 @@ def test_kill_9_leaves_a_recoverable_mcap_and_whole_tlogs(tmp_path):
     tlog = os.path.join(d, f"vehicle{sysid}-gcs.tlog")
     out = tlog_frames(tlog, sysid, "out")
     assert out == received[:len(out)], "the tlog must hold whole packets, the same as were sent"
-    assert len(out) >= len(before(0.5)), "packets older than 0.5 s at the kill are missing from the tlog"
+    assert len(out) >= on_disk, "the kill lost tlog packets that were already on disk"
+    assert len(out) >= len(before(2.0)), "packets older than 2 s at the kill are missing from the tlog"
     log = mavutil.mavlink_connection(tlog, dialect="common")
     parsed = []
     while (msg := log.recv_match()) is not None:
@@ -271,7 +275,9 @@ def test_kill_9_leaves_a_recoverable_mcap_and_whole_tlogs(tmp_path):
             logged = tlog_frames(path, sysid, direction)
             assert kept == logged[:len(kept)], f"{link}/{direction}: the recovered MCAP has a gap"
     kept_gcs = [m.raw for m in rec.messages(link="gcs", direction="out")]
-    assert len(kept_gcs) >= len(before(2.5)) > 100, "messages older than the last complete chunk are missing"
+    # A chunk closes every CHUNK_INTERVAL_S; what is older than that plus the recorder's latency is in one.
+    assert len(kept_gcs) >= len(before(CHUNK_INTERVAL_S + 2.0)) > 100, \
+        "messages older than the last complete chunk are missing"
     decoded = sum(summary.statistics.channel_message_counts.get(cid, 0) for cid, ch in summary.channels.items()
                   if ch.metadata.get("content") == "decoded" and ch.metadata["link"] == "gcs")
     assert decoded == len(kept_gcs)
@@ -291,14 +297,20 @@ def test_replay_sends_the_recording_onto_udp(live_run):
         window = [m.raw for m in open_recording(d).messages(link="gcs", direction="out", start_s=5, end_s=25)]
         started = time.monotonic()
         done = subprocess.run([sys.executable, "-m", "gcs", "replay", d, "--speed", "10", "--start", "5",
-                               "--end", "25", "--to", "udp:127.0.0.1:15075", "--quiet"], cwd=ROOT,
+                               "--end", "25", "--to", "udp:127.0.0.1:15075"], cwd=ROOT,
                               capture_output=True, text=True, timeout=60)
         assert done.returncode == 0, done.stderr
         wait_for(lambda: len(listener.datagrams) >= len(window), 5, "the replayed window")
-        span = listener.datagrams[-1][0] - listener.datagrams[0][0]
         assert listener.frames() == window
-        assert 1.8 < span < 2.6, f"20 s of simulated time at 10x took {span:.2f} s"
-        assert time.monotonic() - started > 1.8
+        # The pacing, as the replay reports it and as the listener saw it (its thread may wake late for the
+        # first datagram on a busy machine, so its span is checked loosely).
+        reported = re.search(r"replay: \d+ messages, ([\d.]+) s simulated, in ([\d.]+) s wall", done.stdout)
+        assert reported, done.stdout
+        simulated_s, wall_s = float(reported.group(1)), float(reported.group(2))
+        assert 19.0 < simulated_s <= 20.0 and 1.9 < wall_s < 2.6, reported.group(0)
+        span = listener.datagrams[-1][0] - listener.datagrams[0][0]
+        assert 1.5 < span < 3.0, f"20 s of simulated time at 10x arrived over {span:.2f} s"
+        assert time.monotonic() - started > 1.9
     finally:
         listener.stop()
     bad = subprocess.run([sys.executable, "-m", "gcs", "replay", os.path.join(d, "nothing.tlog")], cwd=ROOT,

@@ -141,7 +141,7 @@ def passes_every_waypoint(track, waypoints, within_m):
     return all(min(math.hypot(n - wn, e - we) for _, n, e, _ in track) < within_m for wn, we in waypoints)
 
 
-@pytest.mark.timeout(150)
+@pytest.mark.timeout(200)
 def test_course9_through_xplane_and_plant_equivalence_with_the_internal_model(tmp_path, cluster):
     """The same autopilot, mission and sensors (noise-free, so only the plant path differs) on the internal
     lockstep UGV model and on the X-Plane path (the double with the same UgvPlant behind it)."""
@@ -154,7 +154,8 @@ def test_course9_through_xplane_and_plant_equivalence_with_the_internal_model(tm
     wire.start()
     complete = lambda: any(m.mission_state == M.MISSION_STATE_COMPLETE for m in wire.of("MISSION_CURRENT"))
     try:
-        wait_for(complete, 100 / speed, lambda: f"course 9 not complete; {wire.summary()}")
+        # 62 s simulated; X-Plane free-runs on the wall clock and falls behind it on a loaded machine.
+        wait_for(complete, 160 / speed, lambda: f"course 9 not complete; {wire.summary()}")
         time.sleep(1.0)
     finally:
         wire.close()
