@@ -54,14 +54,16 @@ class Client:
 
 
 class Recorder(threading.Thread):
-    """A Client whose background thread (started by the caller) keeps every message from the autopilot (compid 1)."""
+    """A Client whose background thread (started by the caller) keeps every message from the autopilot (compid 1)
+    of one vehicle (`sysid`), or of every vehicle on the link (None)."""
 
     TYPES = None                    # the message types to keep; None keeps all of them
     SUMMARY_KINDS = ("HEARTBEAT",)  # summary() shows the last message of each of these
 
-    def __init__(self, url):
+    def __init__(self, url, sysid=None):
         super().__init__(daemon=True)
         self.client = Client(url)
+        self.sysid = sysid
         self.cond = threading.Condition()
         self.msgs = []
         self.halt = threading.Event()
@@ -70,6 +72,8 @@ class Recorder(threading.Thread):
         while not self.halt.is_set():
             msg = self.client.conn.recv_match(type=self.TYPES, blocking=True, timeout=0.2)
             if msg is None or msg.get_type() == "BAD_DATA" or msg.get_srcComponent() != 1:
+                continue
+            if self.sysid is not None and msg.get_srcSystem() != self.sysid:
                 continue
             with self.cond:
                 self.msgs.append(msg)

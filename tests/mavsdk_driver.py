@@ -48,8 +48,9 @@ class WireRecorder(Recorder):
 
 
 @contextlib.contextmanager
-def mavsdk_system(stack, stack_log_chars=3000):
-    """A MAVSDK instance (ground-station ids 245/190) connected to the stack; yields its autopilot System."""
+def mavsdk_system(stack, stack_log_chars=3000, index=0):
+    """A MAVSDK instance (ground-station ids 245/190) connected to vehicle `index` of the stack (its
+    offboard port); yields that vehicle's autopilot System."""
     logs = []
 
     def on_log(level, message, file, line):
@@ -59,11 +60,14 @@ def mavsdk_system(stack, stack_log_chars=3000):
     log_subscribe(on_log)
     mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
-        result = mavsdk.add_any_connection(stack.mavsdk_url())
-        assert result == ConnectionResult.SUCCESS, f"add_any_connection({stack.mavsdk_url()}) -> {result.name}"
+        url = stack.mavsdk_url(index)
+        result = mavsdk.add_any_connection(url)
+        assert result == ConnectionResult.SUCCESS, f"add_any_connection({url}) -> {result.name}"
         system = mavsdk.first_autopilot(10.0)
-        assert system is not None, (f"MAVSDK saw no autopilot (compid-1 HEARTBEAT) on {stack.mavsdk_url()} "
+        assert system is not None, (f"MAVSDK saw no autopilot (compid-1 HEARTBEAT) on {url} "
                                     f"within 10 s; stack log:\n{stack.log()[-2000:]}")
+        assert system.get_system_id() == stack.sysid(index), \
+            f"{url} is vehicle {stack.sysid(index)}'s port, but MAVSDK found system {system.get_system_id()}"
         yield system
     finally:
         mavsdk.destroy()

@@ -12,7 +12,9 @@ file has. Reference 1.1 and 6.7: a PX4-identity SITL should treat that seq-0 way
 as home, not as a waypoint at ground level; the test asserts the helicopter did not descend towards
 the ground before the NAV_LAND item.
 
-Speed-up 5, instance offset 86.
+Speed-up 5. Flown twice: by a lone helicopter (instance offset 86), and by the helicopter of a
+`--vehicles rover,heli` stack (offsets 89-90), where it is vehicle 1, starts on the rover's deck and
+shares the GCS link with the rover; MAVProxy is then connected to the helicopter's TCP port.
 """
 import math
 import time
@@ -62,8 +64,8 @@ class HeliRecorder(Recorder):
 
     SUMMARY_KINDS = ("HEARTBEAT", "MISSION_CURRENT", "EXTENDED_SYS_STATE", "GLOBAL_POSITION_INT")
 
-    def __init__(self, url):
-        super().__init__(url)
+    def __init__(self, url, sysid):
+        super().__init__(url, sysid)
         self.client.wait_heartbeat()
         self.start()
 
@@ -100,21 +102,23 @@ def per_sample_current(rec, mark):
 
 
 @pytest.mark.timeout(150)
-def test_mavproxy_arm_takeoff_wp_load_mission_and_land(stack_factory, tmp_path):
-    stack = stack_factory(vehicles=("heli",), speedup="5", offset=86)
+@pytest.mark.parametrize("vehicles, offset", [(("heli",), 86), (("rover", "heli"), 89)], ids=["heli", "rover,heli"])
+def test_mavproxy_arm_takeoff_wp_load_mission_and_land(stack_factory, tmp_path, vehicles, offset):
+    stack = stack_factory(vehicles=vehicles, speedup="5", offset=offset)
+    index = vehicles.index("heli")
     rows = wpl_rows()
     wpl = tmp_path / "heli_mission.txt"
     write_wpl(wpl, rows)
-    rec = HeliRecorder(stack.gcs_url())
+    rec = HeliRecorder(stack.gcs_url(), stack.sysid(index))
     mp = None
     report = []
     flight_mark = 0
     try:
         rec.wait_ready(timeout=20)
         started = time.monotonic()
-        mp = MavProxy(stack.tcp_url(), tmp_path)
+        mp = MavProxy(stack.tcp_url(index), tmp_path)
         m = mp.expect(r"Detected vehicle (\d+):(\d+)", 20, what="Detected vehicle")
-        assert (int(m.group(1)), int(m.group(2))) == (stack.sysid(), 1), f"MAVProxy picked {m.group(0)}"
+        assert (int(m.group(1)), int(m.group(2))) == (stack.sysid(index), 1), f"MAVProxy picked {m.group(0)}"
         mp.expect(r"Received (\d+) parameters", 20, what="Received N parameters")
 
         # Arm.

@@ -11,7 +11,9 @@ uses MIS_TAKEOFF_ALT), goto_location() sends HOLD then DO_REPOSITION with an AMS
 DO_SET_MODE AUTO.LOITER, return_to_launch() is DO_SET_MODE AUTO.RTL, is_mission_finished() needs
 MISSION_CURRENT.mission_state COMPLETE.
 
-Runs at speed-up 5 on instance offsets 81-84 (ports of their own), one stack per test.
+Runs at speed-up 5 on instance offsets 81-84 (ports of their own), one stack per test. The mission is
+flown twice: by a lone helicopter, and by the helicopter of a `--vehicles rover,heli` stack (offsets 87-88),
+where it is vehicle 1, starts on the rover's deck and shares the GCS link with the rover.
 """
 import contextlib
 import math
@@ -27,6 +29,7 @@ from mavsdk.plugins.param import Param
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 from pymavlink import mavutil
 
+from bridge.plants.ugv import UgvParams
 from geodesy import distance_m
 from tests.mavsdk_driver import WireRecorder, dist_to, mavsdk_system, wait_healthy_and_armable, wait_mode, wait_until
 
@@ -34,7 +37,8 @@ M = mavutil.mavlink
 HOME = (39.6766, -104.9619, 1640.0)      # the world origin; a lone helicopter spawns there
 EARTH_R = 6378137.0
 SPEEDUP = "5"
-OFFSET_FLIGHT, OFFSET_OFFBOARD, OFFSET_MISSION, OFFSET_RTL = 81, 82, 83, 84
+OFFSET_FLIGHT, OFFSET_OFFBOARD, OFFSET_MISSION, OFFSET_RTL, OFFSET_PAIR = 81, 82, 83, 84, 87
+LONE, PAIR = ("heli",), ("rover", "heli")   # --vehicles of the stack the helicopter flies in
 POS_TOL_M = 2.0                          # horizontal tolerance of every "arrived" check
 ALT_TOL_M = 1.0
 
@@ -103,7 +107,8 @@ def arm_and_take_off(telemetry, action, altitude_m, wire, timeout=30.0):
     return home, took
 
 
-def wait_landed_and_disarmed(telemetry, wire, timeout=60.0, what="landing"):
+def wait_landed_and_disarmed(telemetry, wire, timeout=60.0, what="landing", surface_rel_alt_m=0.0):
+    """Landed, then disarmed, at surface_rel_alt_m above home (the ground is below home when home is a deck)."""
     wait_until(lambda: not telemetry.in_air() and telemetry.landed_state() == LandedState.ON_GROUND, timeout,
                lambda: f"{what}: still in_air {telemetry.in_air()} / {telemetry.landed_state().name} at "
                        f"{telemetry.position().relative_altitude_m:.2f} m, mode {telemetry.flight_mode().name}; "
@@ -111,8 +116,9 @@ def wait_landed_and_disarmed(telemetry, wire, timeout=60.0, what="landing"):
     # COM_DISARM_LAND: an automatic landing disarms a couple of (simulated) seconds after touchdown.
     wait_until(lambda: not telemetry.armed(), 10.0,
                lambda: f"{what}: landed but still armed after 10 s; {wire.summary()}")
-    assert abs(telemetry.position().relative_altitude_m) < 0.5, \
-        f"{what}: 'landed' at relative altitude {telemetry.position().relative_altitude_m:.2f} m"
+    assert abs(telemetry.position().relative_altitude_m - surface_rel_alt_m) < 0.5, \
+        f"{what}: 'landed' at relative altitude {telemetry.position().relative_altitude_m:.2f} m, " \
+        f"the surface is at {surface_rel_alt_m:+.2f} m"
 
 
 def closest_m(track, lat, lon):
@@ -134,16 +140,18 @@ def swept_angle_deg(track, centre_lat, centre_lon):
 # --- one flight per test: a stack of its own, MAVSDK, and a recorder on the GCS link --------------------------
 
 @contextlib.contextmanager
-def heli_flight(stack_factory, offset):
+def heli_flight(stack_factory, offset, vehicles=LONE):
     """(system, telemetry, wire, report, deferred): `deferred` collects failed expectations found mid-flight, so
-    that the rest of the flight is still exercised; they are asserted when the flight is over."""
-    stack = stack_factory(vehicles=("heli",), speedup=SPEEDUP, offset=offset)
-    wire = HeliWireRecorder(stack.gcs_url())
+    that the rest of the flight is still exercised; they are asserted when the flight is over. The wire
+    recorder keeps the helicopter's messages only (other vehicles share the GCS link)."""
+    stack = stack_factory(vehicles=vehicles, speedup=SPEEDUP, offset=offset)
+    index = vehicles.index("heli")
+    wire = HeliWireRecorder(stack.gcs_url(), sysid=stack.sysid(index))
     wire.start()
     report, deferred = [], []
     started = time.monotonic()
     try:
-        with mavsdk_system(stack, stack_log_chars=4000) as system:
+        with mavsdk_system(stack, stack_log_chars=4000, index=index) as system:
             # One Telemetry per test: a new plugin instance starts with every health flag false again.
             telemetry = Telemetry(system)
             wait_healthy_and_armable(telemetry)
@@ -292,8 +300,11 @@ def _current_seq_per_sample(wire, mark, track):
 
 
 @pytest.mark.timeout(150)
-def test_mission_raw_waypoints_helix_and_land(stack_factory):
-    with heli_flight(stack_factory, OFFSET_MISSION) as (system, telemetry, wire, report, deferred):
+@pytest.mark.parametrize("vehicles, offset", [(LONE, OFFSET_MISSION), (PAIR, OFFSET_PAIR)], ids=["heli", "rover,heli"])
+def test_mission_raw_waypoints_helix_and_land(stack_factory, vehicles, offset):
+    with heli_flight(stack_factory, offset, vehicles) as (system, telemetry, wire, report, deferred):
+        assert system.vehicle_type() == Vehicle.MULTICOPTER, f"MAVSDK sees a {system.vehicle_type().name}"
+        ground_rel_m = -UgvParams().deck_height_m if "rover" in vehicles else 0.0   # home is the deck, or the ground
         action, mission_raw = Action(system), MissionRaw(system)
         action.set_takeoff_altitude(10.0)
         arm_and_take_off(telemetry, action, 10.0, wire)
@@ -349,7 +360,7 @@ def test_mission_raw_waypoints_helix_and_land(stack_factory):
                     f"(was {d_start:.1f} m when the item became current), {p.relative_altitude_m:.1f} m up "
                     f"(was {at_land_item.relative_altitude_m:.1f}); {wire.summary()}")
         took = wait_until(mission_raw.is_mission_finished, 50.0, land_progress, interval=0.2)
-        wait_landed_and_disarmed(telemetry, wire, what="mission NAV_LAND")
+        wait_landed_and_disarmed(telemetry, wire, what="mission NAV_LAND", surface_rel_alt_m=ground_rel_m)
         assert wire.statustexts(mark).count("Mission finished") == 1, \
             f"expected one 'Mission finished': {wire.statustexts(mark)}"
         reached = [m.seq for m in wire.of("MISSION_ITEM_REACHED", mark)]
