@@ -12,6 +12,7 @@ MissionFileError naming the field.
     }
 """
 import json
+import math
 import os
 from dataclasses import dataclass, field
 
@@ -27,6 +28,17 @@ APPLICATIONS = {
     "deck_landing": {"takeoff_alt_m": 5.0, "offset_ned": [8.0, 6.0], "approach_height_m": 4.0,
                      "land_max_error_m": 0.3},
 }
+# What each parameter may be: (lowest, highest), inclusive; a pair of numbers (north, east) within
+# POINT_LIMIT_M of home for the *_ned points. Outside, the mission is impossible (a UGV driving at a
+# negative speed, a helicopter recharged to 150 %), and the file is refused before anything flies.
+RANGES = {
+    "follow_height_m": (1.0, 50.0), "follow_max_distance_m": (0.5, 100.0), "sample_dwell_s": (0.0, 600.0),
+    "takeoff_alt_m": (1.0, 100.0), "cruise_alt_m": (2.0, 100.0), "inspect_radius_m": (1.0, 50.0),
+    "inspect_turns": (0.1, 20.0), "inspect_speed_m_s": (0.1, 12.0), "recharge_to": (0.05, 1.0),
+    "land_max_error_m": (0.05, 5.0), "approach_height_m": (1.0, 30.0), "ugv_speed_m_s": (0.1, 5.0),
+    "battery_low": (0.0, 0.95), "ugv_distance_m": (1.0, 1000.0),
+}
+POINT_LIMIT_M = 1000.0
 ROLES = {app: ("ugv", "heli") for app in APPLICATIONS}
 KINDS = ("rover", "heli")
 
@@ -87,6 +99,31 @@ def _require(doc, key, kind, where):
     return value
 
 
+def _number(value, where):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise MissionFileError(f"{where}: expected a number, got {value!r}")
+    if not math.isfinite(value):
+        raise MissionFileError(f"{where}: {value} is not a finite number")
+    return float(value)
+
+
+def _check_point(point, where):
+    north, east = (_number(v, where) for v in point)
+    if math.hypot(north, east) > POINT_LIMIT_M:
+        raise MissionFileError(f"{where}: ({north}, {east}) is more than {POINT_LIMIT_M:.0f} m from home")
+
+
+def _check_range(key, value, where):
+    if isinstance(value, list):
+        if len(value) != 2:
+            raise MissionFileError(f"{where}: expected [north_m, east_m], got {value!r}")
+        _check_point(value, where)
+        return
+    lo, hi = RANGES[key]
+    if not lo <= _number(value, where) <= hi:
+        raise MissionFileError(f"{where}: {value} outside {lo:g}..{hi:g}")
+
+
 def load(path) -> CoopMission:
     try:
         with open(path) as f:
@@ -120,9 +157,15 @@ def load(path) -> CoopMission:
         where = f"{path}.objects[{i}]"
         if not isinstance(raw, dict):
             raise MissionFileError(f"{where}: expected an object")
-        objects.append(WorldObject(_require(raw, "name", str, where), _require(raw, "kind", str, where),
-                                   _require(raw, "north_m", float, where), _require(raw, "east_m", float, where),
-                                   _require(raw, "height_m", float, where), float(raw.get("radius_m", 1.0))))
+        obj = WorldObject(_require(raw, "name", str, where), _require(raw, "kind", str, where),
+                          _require(raw, "north_m", float, where), _require(raw, "east_m", float, where),
+                          _require(raw, "height_m", float, where), _number(raw.get("radius_m", 1.0), f"{where}.radius_m"))
+        _check_point((obj.north_m, obj.east_m), f"{where}: north_m, east_m")
+        if not 0.0 <= obj.height_m <= 300.0:
+            raise MissionFileError(f"{where}.height_m: {obj.height_m} outside 0..300 m")
+        if not 0.0 < obj.radius_m <= 100.0:
+            raise MissionFileError(f"{where}.radius_m: {obj.radius_m} outside (0, 100] m")
+        objects.append(obj)
     params = dict(APPLICATIONS[app])
     for key, value in (doc.get("parameters") or {}).items():
         if key not in params:
@@ -131,6 +174,11 @@ def load(path) -> CoopMission:
         if type(value) is not type(params[key]) and not (isinstance(params[key], float) and isinstance(value, int)):
             raise MissionFileError(f"{path}.parameters.{key}: expected {type(params[key]).__name__}")
         params[key] = value
+    for key, value in params.items():
+        _check_range(key, value, f"{path}.parameters.{key}")
+    if app == "cell_tower" and params["battery_low"] >= params["recharge_to"]:
+        raise MissionFileError(f"{path}.parameters.battery_low: {params['battery_low']} must be below "
+                               f"recharge_to {params['recharge_to']}")
     ugv_plan = doc.get("ugv_plan")
     if ugv_plan is not None:
         ugv_plan = os.path.join(os.path.dirname(os.path.abspath(path)), ugv_plan)

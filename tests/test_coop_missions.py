@@ -90,6 +90,11 @@ def test_land_on_moving_platform(tmp_path):
     assert math.hypot(at[1] - before[1], at[2] - before[2]) > 1.0, "the UGV was not moving at touchdown"
 
 
+PAIR = {"ugv": {"kind": "rover", "index": 0}, "heli": {"kind": "heli", "index": 1}}
+TOWERS = [{"name": "t1", "kind": "tower", "north_m": 10.0, "east_m": 0.0, "height_m": 8.0},
+          {"name": "t2", "kind": "tower", "north_m": 10.0, "east_m": 10.0, "height_m": 8.0}]
+
+
 @pytest.mark.parametrize("doc, field", [
     ({"application": "nope", "vehicles": {}}, "application"),
     ({"application": "cell_tower", "vehicles": {"ugv": {"kind": "rover", "index": 0}}}, "heli"),
@@ -98,6 +103,19 @@ def test_land_on_moving_platform(tmp_path):
     ({"application": "moving_landing", "vehicles": {"ugv": {"kind": "rover", "index": 0},
                                                     "heli": {"kind": "heli", "index": 1}},
       "parameters": {"ugv_speed": 2}}, "parameters.ugv_speed"),
+    # Impossible values: refused by name and range before anything flies.
+    ({"application": "moving_landing", "vehicles": PAIR, "parameters": {"ugv_speed_m_s": -5.0}},
+     "parameters.ugv_speed_m_s: -5.0 outside 0.1..5"),
+    ({"application": "moving_landing", "vehicles": PAIR, "parameters": {"takeoff_alt_m": float("nan")}},
+     "parameters.takeoff_alt_m: nan is not a finite number"),
+    ({"application": "cell_tower", "vehicles": PAIR, "parameters": {"recharge_to": 1.5}, "objects": TOWERS},
+     "parameters.recharge_to: 1.5 outside"),
+    ({"application": "cell_tower", "vehicles": PAIR, "parameters": {"battery_low": 0.5, "recharge_to": 0.4},
+      "objects": TOWERS}, "parameters.battery_low: 0.5 must be below recharge_to 0.4"),
+    ({"application": "cell_tower", "vehicles": PAIR, "parameters": {"meet_point_ned": [5000.0, 0.0]},
+      "objects": TOWERS}, "parameters.meet_point_ned: (5000.0, 0.0) is more than 1000 m from home"),
+    ({"application": "cell_tower", "vehicles": PAIR,
+      "objects": [dict(TOWERS[0], height_m=-3.0), TOWERS[1]]}, "objects[0].height_m: -3.0 outside"),
 ])
 def test_bad_mission_file_names_the_field(tmp_path, doc, field):
     path = os.path.join(tmp_path, "bad.json")

@@ -27,6 +27,9 @@ def one_landing(tmp, seed, speed, offset):
            "--instance-offset", str(offset), "--gcs-port", str(15000 + offset), "--timeout", "300"]
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=400)
     if done.returncode != 0:
+        tail = (done.stdout + done.stderr).strip().splitlines()[-12:]
+        print(f"  seed {seed} at {speed} m/s: the planner exited {done.returncode}; its last lines:")
+        print("\n".join("    " + line for line in tail))
         return None
     with open(os.path.join(run_dir, "summary.json")) as f:
         summary = json.load(f)
