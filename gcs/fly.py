@@ -47,6 +47,9 @@ def main(args):
         conn.close()
         if stack:
             stack.stop()
+            problem = stack.recording_incomplete()
+            if problem:
+                print(f"warning: {problem}", file=sys.stderr, flush=True)
     if stack and planner is not None:
         summary = write(run_dir, mission, planner.timeline, figures, mission.roles)
         say(f"report: {os.path.join(run_dir, 'summary.json')} (+ map.png, trajectory3d.png, altitude_battery.png)")

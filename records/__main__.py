@@ -18,11 +18,25 @@ from .tap import parse_address
 RECORDER_NICENESS = 19
 
 
+def _set_niceness(niceness):
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, niceness)
+    except OSError:             # raising the priority again needs the privilege to; then we stay low
+        pass
+
+
 def cmd_record(args):
     stopping = []
-    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+    own_niceness = os.getpriority(os.PRIO_PROCESS, 0)
+
+    def stop(*_):
+        # The run is over: what is still queued and the finalising must not starve behind whatever
+        # else loads the machine (at niceness 19 beside busy processes it took minutes).
+        stopping.append(True)
+        _set_niceness(own_niceness)
+    signal.signal(signal.SIGTERM, stop)
     # Ctrl-C reaches the whole process group; the world stops us (SIGTERM) once its autopilots are done.
-    signal.signal(signal.SIGINT, signal.SIG_IGN if args.fd is not None else (lambda *_: stopping.append(True)))
+    signal.signal(signal.SIGINT, signal.SIG_IGN if args.fd is not None else stop)
     from .recorder import Recorder, RecorderServer
     if args.fd is not None:
         sock = socket.socket(fileno=args.fd)
@@ -45,6 +59,7 @@ def cmd_record(args):
         os.nice(RECORDER_NICENESS)
     parent = os.getppid()
     server.serve(lambda: bool(stopping) or (args.fd is not None and os.getppid() != parent))
+    _set_niceness(own_niceness)     # also when the world died without stopping us
     server.finish()
     if server.lost_datagrams:
         print(f"[records] {server.lost_datagrams} tap datagrams lost (the recorder fell behind)", file=sys.stderr)
