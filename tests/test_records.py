@@ -232,6 +232,50 @@ def test_reader_selects_by_vehicle_link_direction_type_and_time(tapped_recording
             list(rec.messages(types={"NO_SUCH_MESSAGE"}))
 
 
+def niceness_of(pid):
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[16])
+
+
+def may_raise_priority_to(niceness):
+    """Whether this process could set a niceness below its own (root, or RLIMIT_NICE allowing it)."""
+    import resource
+    return os.geteuid() == 0 or niceness >= 20 - resource.getrlimit(resource.RLIMIT_NICE)[0]
+
+
+def test_the_recorder_beside_a_world_yields_the_cpu_and_takes_it_back_to_finish(tmp_path):
+    """Beside a world (--fd) the recorder runs at niceness 19. Once stopped it returns to its own
+    niceness (given the privilege), so that its backlog and the finalising do not starve behind busy
+    processes (a planner once read a run.mcap the recorder was still writing, minutes late)."""
+    own = os.getpriority(os.PRIO_PROCESS, 0)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    proc = subprocess.Popen([sys.executable, "-m", "records", "record", "--dir", str(tmp_path), "--fd",
+                             str(sock.fileno())], pass_fds=[sock.fileno()], cwd=ROOT)
+    tap = TapSender(sock.getsockname(), 7, lambda: 0.0)
+    sock.close()
+    frame = frames_of([sample_messages()[0]])[0]
+
+    def keep_sending(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and proc.poll() is None:
+            tap("gcs", "out", bytes(bytearray(frame)))
+            tap.flush()
+            time.sleep(0.01)
+    try:
+        keep_sending(1.0)
+        assert niceness_of(proc.pid) == 19, "beside a world the recorder must take only the CPU left over"
+        proc.send_signal(signal.SIGTERM)
+        keep_sending(0.3)                   # it drains what is still arriving (up to 5 s) before it exits
+        assert proc.poll() is None, "the recorder stopped while datagrams were still arriving"
+        expected = own if may_raise_priority_to(own) else 19
+        assert niceness_of(proc.pid) == expected, "stopping, the recorder did not take its priority back"
+    finally:
+        tap.close()
+        assert proc.wait(timeout=20) == 0
+    assert json.load(open(os.path.join(tmp_path, "run.json")))["complete"]
+
+
 def test_tap_never_blocks_and_counts_drops_without_a_recorder():
     port = free_udp_port()                         # nobody listens there
     tap = TapSender(("127.0.0.1", port), 1, lambda: 0.0)
