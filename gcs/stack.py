@@ -5,6 +5,8 @@ import signal
 import subprocess
 import sys
 
+from records.recorder import MANIFEST
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # `bridge up` bounds its own shutdown: 5 s for each autopilot, then up to 60 s for the recorder to
 # finalise the recording. Killing it sooner leaves the recorder writing after the report is out.
@@ -50,7 +52,7 @@ class Stack:
         if not self.record:
             return None
         try:
-            with open(os.path.join(self.run_dir, "run.json")) as f:
+            with open(os.path.join(self.run_dir, MANIFEST)) as f:
                 complete = json.load(f).get("complete", False)
         except (OSError, ValueError):
             complete = False
