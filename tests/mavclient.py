@@ -122,3 +122,30 @@ class Recorder(threading.Thread):
     def summary(self):
         """The last message of each of SUMMARY_KINDS, for failure reports."""
         return "; ".join(f"last {kind} {self.latest(kind)}" for kind in self.SUMMARY_KINDS)
+
+
+class Link(Recorder):
+    """A Recorder that waits for the vehicle's first HEARTBEAT, records from then on in the background,
+    and sends commands to it (to `sysid`'s autopilot when given, else to the first vehicle heard)."""
+
+    def __init__(self, url, sysid=None):
+        super().__init__(url, sysid)
+        self.client.wait_heartbeat()
+        self.target = (sysid, 1) if sysid is not None else self.client.target
+        self.mav = self.client.mav
+        self.start()
+
+    def send_command(self, command, *params, frame=None, x=0, y=0, z=0.0):
+        """COMMAND_LONG, or COMMAND_INT in `frame`; returns the mark before it, to wait for its ACK from."""
+        p = list(params) + [0.0] * (7 - len(params))
+        mark = self.mark()
+        if frame is None:
+            self.mav.command_long_send(*self.target, command, 0, *p)
+        else:
+            self.mav.command_int_send(*self.target, frame, command, 0, 0, *p[:4], x, y, z)
+        return mark
+
+    def command(self, command, *params, frame=None, x=0, y=0, z=0.0, timeout=3.0):
+        """send_command(); returns its COMMAND_ACK."""
+        mark = self.send_command(command, *params, frame=frame, x=x, y=y, z=z)
+        return self.wait("COMMAND_ACK", lambda m: m.command == command, timeout, since=mark)

@@ -11,7 +11,7 @@ import time
 from pymavlink import mavutil
 
 from tests.conftest import ROOT
-from tests.mavclient import Recorder
+from tests.mavclient import Link
 from tests.udp_relay import Relay
 
 M = mavutil.mavlink
@@ -24,28 +24,6 @@ def write_mission(tmp_path, application, parameters, objects=()):
                    "vehicles": {"ugv": {"kind": "rover", "index": 0}, "heli": {"kind": "heli", "index": 1}},
                    "objects": list(objects), "parameters": parameters}, f)
     return path
-
-
-class VehicleLink(Recorder):
-    """A TCP link to one vehicle, read in the background from the start: the test reacts to the planner's
-    output at once, with no backlog of telemetry to parse first (and no full socket buffer for the
-    autopilot to give up on)."""
-
-    def __init__(self, port):
-        super().__init__(f"tcp:127.0.0.1:{port}")
-        self.client.wait_heartbeat()
-        self.target = self.client.target
-        self.start()
-
-    def command(self, command, *params, frame=None, x=0, y=0, z=0.0):
-        """COMMAND_LONG (or COMMAND_INT with a frame); returns its COMMAND_ACK."""
-        p = list(params) + [0.0] * (7 - len(params))
-        mark = self.mark()
-        if frame is None:
-            self.client.mav.command_long_send(*self.target, command, 0, *p)
-        else:
-            self.client.mav.command_int_send(*self.target, frame, command, 0, 0, *p[:4], x, y, z)
-        return self.wait("COMMAND_ACK", lambda m: m.command == command, 3.0, since=mark)
 
 
 class PlannerRun:
@@ -86,7 +64,7 @@ def test_landing_aborted_and_retried_when_the_pad_drives_away(tmp_path):
     ugv = None
     try:
         run.wait_line("airborne", 90)
-        ugv = VehicleLink(5760 + 10 * offset)
+        ugv = Link(f"tcp:127.0.0.1:{5760 + 10 * offset}")   # read in the background: no backlog to parse
         run.wait_line("landing on deck: attempt=1", 90)
         # The pad drives off under the descending helicopter: 12 m east at 2 m/s.
         assert ugv.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
@@ -165,10 +143,10 @@ def test_battery_runs_low_early(tmp_path):
     try:
         # Failure injection is enabled before the inspection starts, so the fault itself is one command.
         run.wait_line("airborne", 120)
-        heli = VehicleLink(5760 + 10 * (offset + 1))
+        heli = Link(f"tcp:127.0.0.1:{5760 + 10 * (offset + 1)}")
         mark = heli.mark()
-        heli.client.mav.param_set_send(heli.target[0], 1, b"SYS_FAILURE_EN", 1.401298464324817e-45,
-                                       M.MAV_PARAM_TYPE_INT32)
+        heli.mav.param_set_send(heli.target[0], 1, b"SYS_FAILURE_EN", 1.401298464324817e-45,
+                                M.MAV_PARAM_TYPE_INT32)
         heli.wait("PARAM_VALUE", lambda m: m.param_id == "SYS_FAILURE_EN", 3.0, since=mark)
         run.wait_line("inspecting: tower=tower1", 120)
         assert heli.command(M.MAV_CMD_INJECT_FAILURE, M.FAILURE_UNIT_SYSTEM_BATTERY, M.FAILURE_TYPE_WRONG).result == \

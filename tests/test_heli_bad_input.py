@@ -18,7 +18,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from tests.mavclient import Recorder
+from tests.mavclient import Link
 
 M = mavutil.mavlink
 NAN = math.nan
@@ -69,7 +69,7 @@ def join_statustexts(msgs):
     return texts
 
 
-class Gcs(Recorder):
+class Gcs(Link):
     """A recording pymavlink GCS (from the first HEARTBEAT on) that sends commands, parameters and missions."""
 
     SUMMARY_KINDS = ("HEARTBEAT", "EXTENDED_SYS_STATE", "GLOBAL_POSITION_INT")
@@ -77,10 +77,6 @@ class Gcs(Recorder):
     def __init__(self, stack):
         super().__init__(stack.gcs_url())
         self.stack = stack
-        self.client.wait_heartbeat()
-        self.target = self.client.target
-        self.mav = self.client.mav
-        self.start()
 
     def texts(self, mark):
         return join_statustexts(self.since(mark, "STATUSTEXT"))
@@ -96,13 +92,7 @@ class Gcs(Recorder):
 
         Fails unless exactly one COMMAND_ACK for this command id, addressed to us, arrives: none within
         `timeout`, or a second one within `settle` seconds of the first."""
-        p = list(params) + [0.0] * (7 - len(params))
-        ts, tc = self.target
-        mark = self.mark()
-        if as_int:
-            self.mav.command_int_send(ts, tc, frame, command, 0, 0, *p[:4], x, y, z)
-        else:
-            self.mav.command_long_send(ts, tc, command, 0, *p)
+        mark = self.send_command(command, *params, frame=frame if as_int else None, x=x, y=y, z=z)
         name = M.enums["MAV_CMD"][command].name
 
         def ours(m):

@@ -23,7 +23,7 @@ import pytest
 from pymavlink import mavutil
 
 from geodesy import distance_m
-from tests.mavclient import Recorder
+from tests.mavclient import Link
 from tests.mavproxy_driver import MavProxy, write_wpl
 
 M = mavutil.mavlink
@@ -59,15 +59,10 @@ def wpl_rows():
     return rows
 
 
-class HeliRecorder(Recorder):
+class HeliRecorder(Link):
     """The flight as the autopilot streams it to the GCS UDP link (recording starts after its first HEARTBEAT)."""
 
     SUMMARY_KINDS = ("HEARTBEAT", "MISSION_CURRENT", "EXTENDED_SYS_STATE", "GLOBAL_POSITION_INT")
-
-    def __init__(self, url, sysid):
-        super().__init__(url, sysid)
-        self.client.wait_heartbeat()
-        self.start()
 
     def summary(self):
         texts = [m.text for m in self.since(0, "STATUSTEXT")]
