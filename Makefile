@@ -6,15 +6,22 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install demo test bench sitl clean record-golden
 
-install: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'
-	$(PY) -m bridge.plants.heli_physics
-	$(PY) -m firmware_sim.kernels
 	touch $(STAMP)
+
+# The compiled plant library and autopilot loop (C, beside their sources): rebuilt when a source changes.
+CSOURCES := $(wildcard bridge/plants/c/*.[ch] firmware_sim/c/*.[ch])
+CBUILT := $(VENV)/.compiled
+
+install: $(CBUILT)
+
+$(CBUILT): $(STAMP) $(CSOURCES)
+	$(PY) setup.py --quiet build_ext --inplace
+	touch $(CBUILT)
 
 # The cell-tower maintenance mission (UGV + helicopter) on the internal plant, flown as fast as
 # lockstep allows, with a report and plots in runs/<timestamp>/. SPEEDUP=1 for QGroundControl to watch.

@@ -78,11 +78,13 @@ def test_dryden_std_and_correlation_lengths_match_specification(dt):
 
 
 def test_hovering_uses_the_one_metre_per_second_convection_floor():
-    # No airspeed, no mean wind: V = 1 m/s, so w decorrelates over L_w / 1 m/s = 3.05 s.
-    samples = run(Wind(turbulence="light", seed=3), int(1500.0 / 0.05), 0.0, 0.0, dt=0.05)
+    # No airspeed, no mean wind: V = 1 m/s, so w decorrelates over L_w / 1 m/s = 3.05 s. One run of
+    # 1500 s holds ~500 correlation times: its estimate of the correlation scatters by ~0.045, so
+    # four seeds are averaged.
     scale_w = dryden_sigma_and_scale("light", 0.0)[3]
     lag = int(round(scale_w / 0.05))
-    acf = autocorrelation(samples[:, 2], lag)
+    acf = np.mean([autocorrelation(run(Wind(turbulence="light", seed=seed), int(1500.0 / 0.05), 0.0, 0.0,
+                                       dt=0.05)[:, 2], lag) for seed in (3, 4, 5, 6)], axis=0)
     assert acf[lag] == pytest.approx(transverse_shape(scale_w, scale_w), abs=0.06)
     assert acf[lag] < 0.5                                                # not frozen by V = 0
 

@@ -39,52 +39,54 @@ evaluations per step would cost four times as much for no gain at 400 Hz, so:
   * Rotor speed, governor, servos, battery: explicit Euler; their time constants are >= 10 h.
   Steps longer than 1.5 / rate_hz are split into equal sub-steps.
 
-The arithmetic of one step is compiled (``heli_physics.py``, numba); this class keeps the interface:
-controls, the servo delay line, the surface and wind look-ups, truth and diagnostics.
+A world step is C (``c/heli.c``; its arrays in ``heli_physics.py``): control sanitising, substeps,
+the servo delay line, the surface and wind look-ups and the equations of motion. This class keeps
+the interface and owns the arrays. The surface under the helicopter is the deck table
+(``set_decks``: decks extrapolated at constant speed and yaw rate, flat ground at down 0 elsewhere),
+or, if ``surface`` is set, a Python callable asked once per substep. ``c_plant()`` hands the plant
+to C code that steps it itself (an autopilot hosting it).
 
 Frames: NED world, body x forward, y right, z down; ``quat_wxyz`` rotates body vectors into NED.
 """
 from __future__ import annotations
 
+import ctypes
 import math
 
 import numpy as np
 
+from bridge.plants import clib
 from bridge.plants import heli_physics as phys
 from bridge.plants.heli_params import HELI_PARAMS, HeliParams, make_params  # noqa: F401 (re-export)
 from bridge.plants.heli_physics import STATE_NAMES  # noqa: F401 (re-export)
 from bridge.plants.state import TruthState
 
 
-def _sanitised_controls(controls):
-    """(lat, lon, ped, col, throttle) clamped to range; NaN, missing or unparsable entries -> 0."""
-    try:
-        values = [float(controls[0]), float(controls[1]), float(controls[2]), float(controls[3]),
-                  float(controls[4])]
-    except (TypeError, ValueError, IndexError, KeyError):
-        values = []
-        for i in range(5):
-            try:
-                values.append(float(controls[i]))
-            except (TypeError, ValueError, IndexError, KeyError):
-                values.append(0.0)
+def _tolerant_controls(controls, out):
+    """out[0:5] = the controls as floats, a missing or unparsable entry as 0 (C clamps to range)."""
     for i in range(5):
-        x = values[i]
-        low = -1.0 if i < 4 else 0.0
-        if x != x:                    # NaN
-            values[i] = 0.0
-        elif x < low:
-            values[i] = low
-        elif x > 1.0:
-            values[i] = 1.0
-    return values
+        try:
+            out[i] = float(controls[i])
+        except (TypeError, ValueError, IndexError, KeyError):
+            out[i] = 0.0
 
 
-# truth's slices of the state arrays, bound once (truth is rebuilt at 400 Hz)
-_POS, _VEL = slice(phys.PN, phys.PD + 1), slice(phys.VN, phys.VD + 1)
-_QUAT, _OMEGA = slice(phys.QW, phys.QZ + 1), slice(phys.WP, phys.WR + 1)
-_FORCE = slice(phys.FORCE_X, phys.FORCE_Z + 1)
-_SOC, _BATTERY_V, _BATTERY_I, _ON_GROUND = phys.SOC, phys.BATTERY_V, phys.BATTERY_I, phys.ON_GROUND
+# The servo delay line holds servo_delay_s of substeps down to this length (its capacity is fixed
+# when the plant is built); with shorter substeps it holds what fits: a shorter delay. The world's
+# substeps are 2.5 ms.
+SHORTEST_DELAYED_SUBSTEP_S = 1e-4
+_DECK_ROWS_MIN = 4                # deck table capacity a plant starts with
+
+
+# truth's slices of the truth array, bound once (truth is rebuilt at 400 Hz)
+_POS, _VEL = slice(phys.T_PN, phys.T_PD + 1), slice(phys.T_VN, phys.T_VD + 1)
+_QUAT, _OMEGA = slice(phys.T_QW, phys.T_QZ + 1), slice(phys.T_WP, phys.T_WR + 1)
+_FORCE = slice(phys.T_FX, phys.T_FZ + 1)
+_SOC, _BATTERY_V, _BATTERY_I, _ON_GROUND = phys.T_SOC, phys.T_BATTERY_V, phys.T_BATTERY_A, phys.T_ON_GROUND
+_PN, _PE, _TIME_S, _SPLIT_H = phys.PN, phys.PE, phys.TIME_S, phys.SPLIT_H
+_heli_step, _heli_prepare, _heli_substep, _heli_truth = phys.step, phys.prepare, phys.substep, phys.truth
+_c_double = ctypes.c_double
+_FLAT = (0.0, (0.0, 0.0, 0.0), 0.0)
 
 
 def _state_slice(first, count):
@@ -115,7 +117,7 @@ def _aux_value(index):
 class HeliPlant:
     """Physical helicopter plant; see the module docstring for model, signs and integrator."""
 
-    rate_hz = 400
+    rate_hz = phys.RATE_HZ
     substeps = True   # step(dt) splits a longer dt into equal steps of at most 1.5 / rate_hz
     surface = None   # optional callable (north, east) -> (surface_down, (vn, ve, vd), yaw_rate) or None
 
@@ -123,17 +125,91 @@ class HeliPlant:
         self.params: HeliParams = make_params(params)
         # The physics is deterministic; the seed is kept for interface symmetry with the other plants.
         self.seed = seed
-        self.wind = wind
         self._k, self._contacts = phys.pack_constants(self.params)
         p = self.params
         self.main_solidity = p.main_blade_count * p.main_chord_m / (math.pi * p.main_radius_m)
         self._x = np.zeros(phys.N_STATE)
         self._aux = np.zeros(phys.N_AUX)
         self._anchors = np.zeros(2 * len(self._contacts))    # friction spring stretch (n, e) per contact point
+        self._delay = np.zeros((max(1, math.ceil(p.servo_delay_s / SHORTEST_DELAYED_SUBSTEP_S)), 4))
+        self._decks = np.zeros((_DECK_ROWS_MIN, phys.DECK_N))
+        self._n_decks = 0
+        self._truth_out = np.zeros(phys.TRUTH_N)
         self._truth = TruthState()
-        self._split_dt, self._split = None, (1, 0.0)     # the last step's dt and its (substeps, h)
+        self._truth_time_s = None
+        self._wind = wind
+        self._bind()
         self.reset()
-        phys.warm_up()              # compile (or load from numba's cache) now, not in a lockstep cycle
+
+    # ------------------------------------------------------------------------------------------
+    # the C view of the plant
+    _CTYPES_ATTRIBUTES = ("_c", "_c_ref", "_controls", "_servo_cmd", "_truth_ptr")
+
+    def _bind(self) -> None:
+        """Build the coop_heli over this plant's arrays, and the ctypes buffers the calls use."""
+        c = phys.CoopHeli()
+        doubles = clib.doubles
+        c.x, c.aux, c.k = doubles(self._x), doubles(self._aux), doubles(self._k)
+        c.contacts, c.n_contacts = doubles(self._contacts), len(self._contacts)
+        c.anchors = doubles(self._anchors)
+        c.delay, c.delay_capacity = doubles(self._delay), len(self._delay)
+        c.decks, c.n_decks = doubles(self._decks), self._n_decks
+        self._c, self._c_ref = c, ctypes.pointer(c)
+        self._controls = (ctypes.c_double * 5)()
+        self._servo_cmd = (ctypes.c_double * 4)()
+        self._truth_ptr = doubles(self._truth_out)
+        self._bind_wind()
+
+    def _bind_wind(self) -> None:
+        wind, c = self._wind, self._c
+        if wind is None:
+            c.wind, c.wind_rng = None, None
+        else:
+            c.wind, c.wind_rng = clib.doubles(wind.w), clib.words(wind.rng)
+
+    def __getstate__(self):
+        """For copy and pickle: the arrays, without the ctypes objects that point into them."""
+        state = self.__dict__.copy()
+        for name in self._CTYPES_ATTRIBUTES:
+            del state[name]
+        return state
+
+    def __setstate__(self, state) -> None:
+        self.__dict__.update(state)
+        self._bind()
+
+    def c_plant(self):
+        """A ctypes pointer to this plant's coop_heli (plantlib.h), for C code that steps it
+        (coop_heli_step). The plant keeps it alive and up to date (a new wind, a larger deck table)."""
+        return self._c_ref
+
+    @property
+    def wind(self):
+        """The wind at this vehicle (a bridge.wind.Wind) or None for still air; settable at any time."""
+        return self._wind
+
+    @wind.setter
+    def wind(self, wind) -> None:
+        self._wind = wind
+        self._bind_wind()
+
+    def set_decks(self, rows) -> None:
+        """The landing decks as they are now: rows of DECK_N values (plantlib.h's COOP_DECK_*
+        columns). Each substep extrapolates them over the time since (constant speed and yaw rate)."""
+        try:                                      # (numpy would broadcast a short row)
+            whole = all(len(row) == phys.DECK_N for row in rows)
+        except TypeError:
+            whole = False
+        if not whole:
+            raise ValueError(f"a deck table is rows of {phys.DECK_N} values, got {rows!r}")
+        n = len(rows)
+        if n > len(self._decks):
+            self._decks = np.zeros((n, phys.DECK_N))
+            self._c.decks = clib.doubles(self._decks)
+        if n:
+            self._decks[:n] = rows
+        self._n_decks = self._c.n_decks = n
+        self._aux[phys.DECK_AGE] = 0.0
 
     def reset(self, pos_ned_m=(0.0, 0.0, 0.0), yaw_rad: float = 0.0) -> None:
         """At rest on the surface below pos_ned_m (north, east used), rotor stopped, battery full."""
@@ -149,14 +225,13 @@ class HeliPlant:
         x[phys.QW], x[phys.QZ] = math.cos(half), math.sin(half)
         x[phys.WR] = float(surface_yaw_rate)
         x[phys.SOC] = 1.0
-        aux[:] = 0.0
+        aux[:phys.DECK_AGE] = 0.0                       # the deck table's age is the world's: kept
         aux[phys.OCV_SOC] = -1.0                        # forces an OCV evaluation on the first step
         aux[phys.OCV_V] = aux[phys.BATTERY_V] = self._ocv(1.0)
         aux[phys.ON_GROUND] = 1.0
         aux[phys.TAIL_PITCH] = p.tail_pitch_trim_rad
         aux[phys.FORCE_Z] = -p.gravity_m_s2
         self._anchors[:] = 0.0
-        self._delay_dt = None
         self._truth_dirty = True
 
     # ------------------------------------------------------------------------------------------
@@ -216,10 +291,14 @@ class HeliPlant:
 
     def _surface_at(self, north, east):
         surface = self.surface
-        result = surface(north, east) if surface is not None else None
-        if result is None:
-            return 0.0, (0.0, 0.0, 0.0), 0.0
-        return result
+        if surface is not None:
+            result = surface(north, east)
+            return _FLAT if result is None else result
+        down, vel, yaw_rate = ctypes.c_double(), (ctypes.c_double * 3)(), ctypes.c_double()
+        if phys.deck_surface(self._c.decks, self._n_decks, float(self._aux[phys.DECK_AGE]), north, east,
+                             ctypes.byref(down), vel, ctypes.byref(yaw_rate)):
+            return down.value, tuple(vel), yaw_rate.value
+        return _FLAT
 
     def _ocv(self, soc):
         """Pack open-circuit voltage; an empty pack (SoC 0) delivers nothing."""
@@ -235,42 +314,28 @@ class HeliPlant:
             dt = float(dt)
         except (TypeError, ValueError):
             return
-        if not 0.0 < dt < 1e3:                    # also rejects NaN and inf
-            return
-        lat, lon, ped, col, throttle = _sanitised_controls(controls)
-        self._aux[phys.THROTTLE] = throttle
-        if dt != self._split_dt:                  # the world's step rarely changes: split it once
-            substeps = int(math.ceil(dt * self.rate_hz / 1.5 - 1e-9)) if dt * self.rate_hz > 1.5 else 1
-            self._split_dt, self._split = dt, (substeps, dt / substeps)
-        substeps, h = self._split
-        servo_cmd = (lat, lon, ped, col)
-        for _ in range(substeps):
-            self._step_once(servo_cmd, h)
+        values = self._controls
+        try:
+            values[:] = controls
+        except (TypeError, ValueError, IndexError, KeyError):
+            _tolerant_controls(controls, values)
+        surface = self.surface
+        if surface is None:
+            _heli_step(self._c_ref, values, _c_double(dt))      # the whole step in C
+        else:
+            self._step_on(surface, values, dt)
         self._truth_dirty = True
 
-    def _step_once(self, servo_cmd, h):
-        """The servo delay line, the surface and the wind here; the physics in one compiled call."""
-        if self._delay_dt != h:
-            self.fill_servo_delay(servo_cmd, h)
-        buf = self._delay_buf
-        if buf:
-            i = self._delay_idx
-            delayed = buf[i]
-            buf[i] = servo_cmd
-            i += 1
-            self._delay_idx = 0 if i == len(buf) else i
-        else:
-            delayed = servo_cmd
-        x, wind = self._x, self.wind
-        pn, pe, pd = x[_POS].tolist()
-        surface_down, (svn, sve, svd), surface_yaw_rate = self._surface_at(pn, pe)
-        if wind is not None:
-            alt_agl = surface_down - pd
-            wind_n, wind_e, wind_d = wind.step(h, alt_agl if alt_agl > 0.0 else 0.0, float(self._aux[phys.AIRSPEED]))
-        else:
-            wind_n = wind_e = wind_d = 0.0
-        phys.step_once(x, self._aux, self._k, self._contacts, self._anchors, *delayed, surface_down, svn, sve, svd,
-                       surface_yaw_rate, wind_n, wind_e, wind_d, h)
+    def _step_on(self, surface, controls, dt) -> None:
+        """The step with the surface from a Python callable, asked once per substep."""
+        c, servo_cmd, x = self._c_ref, self._servo_cmd, self._x
+        substeps = _heli_prepare(c, controls, _c_double(dt), servo_cmd)
+        h = _c_double(self._aux[_SPLIT_H])
+        for _ in range(substeps):
+            result = surface(float(x[_PN]), float(x[_PE]))
+            surface_down, (svn, sve, svd), surface_yaw_rate = _FLAT if result is None else result
+            _heli_substep(c, servo_cmd, _c_double(surface_down), _c_double(svn), _c_double(sve), _c_double(svd),
+                          _c_double(surface_yaw_rate), h)
 
     def battery_recharge(self, power_w: float, dt: float) -> None:
         """Charge the pack with power_w (W) for dt (s); the charge current is power / open-circuit volts."""
@@ -281,20 +346,27 @@ class HeliPlant:
         self._aux[phys.BATTERY_V] = self._ocv(self.soc)
         self._truth_dirty = True
 
+    def truth_array(self) -> np.ndarray:
+        """The ground truth as plantlib.h's COOP_T_* values (one array, refilled by each call)."""
+        _heli_truth(self._c_ref, self._truth_ptr)
+        return self._truth_out
+
     @property
     def truth(self) -> TruthState:
-        if self._truth_dirty:
+        time_s = float(self._aux[_TIME_S])        # also notices steps taken by C code (c_plant)
+        if self._truth_dirty or time_s != self._truth_time_s:
             t = self._truth
-            x, aux = self._x.tolist(), self._aux.tolist()
-            t.pos_ned_m = x[_POS]
-            t.vel_ned_m_s = x[_VEL]
-            t.quat_wxyz = x[_QUAT]
-            t.omega_body_rad_s = x[_OMEGA]
-            t.battery_remaining = x[_SOC]
-            t.specific_force_body_m_s2 = aux[_FORCE]
-            t.battery_voltage_v = aux[_BATTERY_V]
-            t.battery_current_a = aux[_BATTERY_I]
-            t.on_ground = aux[_ON_GROUND] != 0.0
+            v = self.truth_array().tolist()
+            t.pos_ned_m = v[_POS]
+            t.vel_ned_m_s = v[_VEL]
+            t.quat_wxyz = v[_QUAT]
+            t.omega_body_rad_s = v[_OMEGA]
+            t.battery_remaining = v[_SOC]
+            t.specific_force_body_m_s2 = v[_FORCE]
+            t.battery_voltage_v = v[_BATTERY_V]
+            t.battery_current_a = v[_BATTERY_I]
+            t.on_ground = v[_ON_GROUND] != 0.0
+            self._truth_time_s = time_s
             self._truth_dirty = False
         return self._truth
 
@@ -308,9 +380,7 @@ class HeliPlant:
         self._truth_dirty = True
 
     def fill_servo_delay(self, servo_cmd, dt: float) -> None:
-        """Fill the servo delay line with one command (servo_cmd = lat, lon, ped, col), e.g. when
-        starting a test or a scenario in trimmed flight."""
-        n = int(round(self.params.servo_delay_s / dt))
-        self._delay_buf = [tuple(float(v) for v in servo_cmd)] * n
-        self._delay_idx = 0
-        self._delay_dt = dt
+        """Fill the servo delay line with one command (servo_cmd = lat, lon, ped, col) for substeps of
+        dt, e.g. when starting a test or a scenario in trimmed flight."""
+        command = (ctypes.c_double * 4)(*[float(servo_cmd[i]) for i in range(4)])
+        phys.fill_servo_delay(self._c_ref, command, float(dt))

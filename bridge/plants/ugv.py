@@ -15,10 +15,18 @@ Resolutions of the paper's ambiguities (also in README "Vehicles"):
 - Coulomb drag mu m g / 4 per wheel is applied with stiction (a side at rest stays at rest while its drive
   force is below the friction limit), solved as a small complementarity problem each step so it never
   chatters; a lateral-skid yaw resistance M_r = mu m g a / 2 opposes turning.
+
+The dynamics are plain C (bridge/plants/c/ugv.c) on two arrays this module lays out: the state S_*
+and the constants K_* (from UgvParams, read once when the plant is built). UgvPlant is their owner
+and Python face; an autopilot hosting the vehicle steps the same arrays through c_plant().
 """
+import ctypes
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from . import clib
 from .state import GRAVITY_M_S2, TruthState
 
 
@@ -68,7 +76,8 @@ class UgvParams:
 
 
 def thrust_n(params: UgvParams, u: float) -> float:
-    """Static thrust of one thruster for a normalised command u (paper's curve)."""
+    """Static thrust of one thruster for a normalised command u (paper's curve). For Python callers
+    (the controller side, the X-Plane double): the plant itself uses ugv.c's."""
     mag = abs(u)
     if mag <= params.deadband_u:
         return 0.0
@@ -87,8 +96,63 @@ def throttle_for_thrust(params: UgvParams, force_n: float) -> float:
 
 
 def battery_voltage(cells: int, soc: float) -> float:
-    """Open-circuit LiPo voltage: 3.5 V/cell empty to 4.2 V/cell full, roughly linear in between."""
+    """Open-circuit LiPo voltage: 3.5 V/cell empty to 4.2 V/cell full, roughly linear in between
+    (ugv.c's for the plant's own steps)."""
     return cells * (3.5 + 0.7 * min(max(soc, 0.0), 1.0))
+
+
+# State, s: the plant's whole dynamic state (ugv.c's S_*).
+S_NORTH, S_EAST, S_YAW, S_SPEED, S_YAW_RATE, S_ACCEL = range(6)   # m, m, rad, m/s (CG, forward), rad/s, m/s^2
+S_THRUST = 6              # 4 motor-lagged commands: thrusters 1, 2 (left), 3, 4 (right)
+S_SOC, S_CURRENT = 10, 11  # state of charge 0..1, battery current [A]
+S_STEPS = 12              # steps taken (by step() or by C code through c_plant()): the truth notices them
+S_N = 13
+# Constants, k, from UgvParams and UgvPlant (ugv.c's K_*).
+(K_MASS, K_HALF_TRACK, K_INERTIA, K_THRUST_A, K_THRUST_B, K_THRUST_C, K_DEADBAND, K_REVERSIBLE,
+ K_MOTOR_LAG, K_V_NOLOAD, K_RESIST_NM, K_YAW_RESIST_RATE, K_SIDE_FRICTION,
+ K_IDLE_POWER, K_DRIVE_EFFICIENCY, K_CELLS, K_CAPACITY_C,
+ K_DECK_HEIGHT, K_DECK_HALF_LENGTH, K_DECK_HALF_WIDTH, K_DECK_OFFSET_X, K_GRAVITY, K_RATE_HZ, K_N) = range(24)
+# plantlib.h's sizes of the ground truth (COOP_T_*) and of a deck row (COOP_DECK_*).
+TRUTH_N, DECK_N = 20, 9
+
+
+class CoopUgv(ctypes.Structure):
+    """plantlib.h's coop_ugv."""
+    _fields_ = [("s", clib.c_double_p), ("k", clib.c_double_p)]
+
+
+_ugv_p = ctypes.POINTER(CoopUgv)
+_ugv_step = clib.declare("coop_ugv_step", None, _ugv_p, clib.c_double_p, ctypes.c_double)
+_ugv_truth = clib.declare("coop_ugv_truth", None, _ugv_p, clib.c_double_p)
+_ugv_deck = clib.declare("coop_ugv_deck", None, _ugv_p, clib.c_double_p)
+_ugv_deck_surface = clib.declare("coop_ugv_deck_surface", ctypes.c_int, _ugv_p, ctypes.c_double, ctypes.c_double,
+                                 clib.c_double_p)
+
+
+def _check_layout():
+    sizes = (ctypes.c_int * 4)()
+    clib.declare("coop_ugv_layout", None, ctypes.POINTER(ctypes.c_int))(sizes)
+    expected = (S_N, K_N, TRUTH_N, DECK_N)
+    if tuple(sizes) != expected:
+        raise ImportError(f"bridge/plants/c/ugv.c's layout {tuple(sizes)} is not ugv.py's {expected}: "
+                          "rebuild the plant library (make install)")
+
+
+_check_layout()
+
+
+def _view(array: np.ndarray):
+    """A ctypes array over a float64 array's memory: its items read as Python floats, faster than
+    numpy's indexing (the caller keeps the array alive)."""
+    return (ctypes.c_double * len(array)).from_address(array.ctypes.data)
+
+
+def _state(index, doc):
+    """A read-write property over one entry of the plant's state array."""
+    def set_value(self, value):
+        self._sv[index] = value
+        self._truth_dirty = True
+    return property(lambda self: self._sv[index], set_value, doc=doc)
 
 
 class UgvPlant:
@@ -97,134 +161,126 @@ class UgvPlant:
     name = "rover"
 
     def __init__(self, params: UgvParams | None = None):
-        self.p = params or UgvParams()
-        # Derived constants, worked out once (they are properties of the parameter table).
-        self.v_noload_m_s = self.p.no_load_speed_m_s
-        self.resist_nm = self.p.yaw_resist_moment_nm
-        self.inertia_kg_m2 = self.p.yaw_inertia_kg_m2
-        self.side_friction_n = 2.0 * self.p.wheel_friction_n
+        self.p = p = params or UgvParams()
+        k = np.zeros(K_N)
+        k[K_MASS], k[K_HALF_TRACK], k[K_INERTIA] = p.mass_kg, p.half_track_m, p.yaw_inertia_kg_m2
+        k[K_THRUST_A], k[K_THRUST_B], k[K_THRUST_C] = p.thrust_a, p.thrust_b, p.thrust_c
+        k[K_DEADBAND], k[K_REVERSIBLE], k[K_MOTOR_LAG] = p.deadband_u, 1.0 if p.reversible else 0.0, p.motor_lag_s
+        k[K_V_NOLOAD], k[K_RESIST_NM] = p.no_load_speed_m_s, p.yaw_resist_moment_nm
+        k[K_YAW_RESIST_RATE], k[K_SIDE_FRICTION] = p.yaw_resist_rate_rad_s, 2.0 * p.wheel_friction_n
+        k[K_IDLE_POWER], k[K_DRIVE_EFFICIENCY] = p.idle_power_w, p.drive_efficiency
+        k[K_CELLS], k[K_CAPACITY_C] = p.battery_cells, p.battery_capacity_ah * 3600.0
+        k[K_DECK_HEIGHT], k[K_DECK_OFFSET_X] = p.deck_height_m, p.deck_offset_x_m
+        k[K_DECK_HALF_LENGTH], k[K_DECK_HALF_WIDTH] = p.deck_length_m / 2, p.deck_width_m / 2
+        k[K_GRAVITY], k[K_RATE_HZ] = GRAVITY_M_S2, self.rate_hz
+        self._k = k
+        self._s = np.zeros(S_N)
+        self._bind()
         self.reset()
 
+    def _bind(self):
+        """The C views of this plant's arrays (rebuilt for a copy, never copied)."""
+        self._truth_array = np.zeros(TRUTH_N)
+        self._deck = np.zeros(DECK_N)
+        self._surface = (ctypes.c_double * 5)()      # down, velocity NED, yaw rate
+        self._c = CoopUgv(clib.doubles(self._s), clib.doubles(self._k))
+        self._c_ptr = ctypes.pointer(self._c)
+        self._sv = _view(self._s)
+        self._controls = (ctypes.c_double * 4)()
+        self._truth_ptr = clib.doubles(self._truth_array)
+        self._deck_ptr = clib.doubles(self._deck)
+
+    _BOUND = (      # what _bind makes: left out of a copy or a pickle, made anew for it
+        "_truth_array", "_deck", "_surface", "_c", "_c_ptr", "_sv", "_controls", "_truth_ptr", "_deck_ptr")
+
+    def __getstate__(self):
+        return {name: value for name, value in self.__dict__.items() if name not in self._BOUND}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._bind()
+
     def reset(self, pos_ned_m=(0.0, 0.0, 0.0), yaw_rad=0.0):
-        self.north_m, self.east_m = float(pos_ned_m[0]), float(pos_ned_m[1])
-        self.yaw_rad = yaw_rad
-        self.speed_m_s = 0.0           # forward speed of the CG
-        self.yaw_rate_rad_s = 0.0
-        self.accel_m_s2 = 0.0
-        self.thrust_state = [0.0, 0.0, 0.0, 0.0]   # motor-lagged commands
-        self.soc = 1.0
-        self.current_a = 0.0
+        s = self._s
+        s[:] = 0.0                         # at rest, motors off
+        s[S_NORTH], s[S_EAST], s[S_YAW] = float(pos_ned_m[0]), float(pos_ned_m[1]), yaw_rad
+        s[S_SOC] = 1.0
         self._truth = TruthState()
-        self._update_truth()
+        self._truth_dirty, self._truth_steps = True, 0.0      # filled when first read
+
+    # --- state ----------------------------------------------------------------------------
+    north_m = _state(S_NORTH, "CG north of home [m]")
+    east_m = _state(S_EAST, "CG east of home [m]")
+    yaw_rad = _state(S_YAW, "heading [rad], in [-pi, pi)")
+    speed_m_s = _state(S_SPEED, "forward speed of the CG [m/s]")
+    yaw_rate_rad_s = _state(S_YAW_RATE, "[rad/s], NED: positive turning right")
+    accel_m_s2 = _state(S_ACCEL, "forward acceleration in the last step [m/s^2]")
+    soc = _state(S_SOC, "battery state of charge, 0..1")
+    current_a = _state(S_CURRENT, "battery current in the last step [A]")
+
+    @property
+    def thrust_state(self):
+        """The four motor-lagged commands (a copy)."""
+        return self._sv[S_THRUST:S_THRUST + 4]
+
+    @thrust_state.setter
+    def thrust_state(self, commands):
+        self._sv[S_THRUST:S_THRUST + 4] = list(commands)
+        self._truth_dirty = True
+
+    @property
+    def v_noload_m_s(self):
+        return self._k[K_V_NOLOAD].item()
+
+    @property
+    def resist_nm(self):
+        return self._k[K_RESIST_NM].item()
+
+    @property
+    def inertia_kg_m2(self):
+        return self._k[K_INERTIA].item()
+
+    @property
+    def side_friction_n(self):
+        return self._k[K_SIDE_FRICTION].item()
 
     # --- dynamics -------------------------------------------------------------------------
     def step(self, controls, dt: float) -> None:
-        """Hold the controls for dt, in steps of at most 1 / rate_hz."""
-        lo = -1.0 if self.p.reversible else 0.0
-        commands = []
-        for i in range(4):
-            u = controls[i] if i < len(controls) else 0.0
-            commands.append(0.0 if u != u else min(max(u, lo), 1.0))      # NaN -> off
-        substeps = max(1, math.ceil(dt * self.rate_hz - 1e-9))
-        h = dt / substeps
-        for _ in range(substeps):
-            self._step_once(commands, h)
-        self._update_truth()
-
-    def _step_once(self, commands, dt):
-        p = self.p
-        alpha = dt / (p.motor_lag_s + dt) if p.motor_lag_s > 0 else 1.0
-        half = p.half_track_m
-        v_left = self.speed_m_s + half * self.yaw_rate_rad_s
-        v_right = self.speed_m_s - half * self.yaw_rate_rad_s
-        v_noload = self.v_noload_m_s
-        state = self.thrust_state
-        rolloff_left = max(0.0, 1.0 - abs(v_left) / v_noload)
-        rolloff_right = max(0.0, 1.0 - abs(v_right) / v_noload)
-        forces = [0.0, 0.0, 0.0, 0.0]
-        for i in range(4):
-            state[i] += alpha * (commands[i] - state[i])
-            forces[i] = thrust_n(p, state[i]) * (rolloff_left if i < 2 else rolloff_right)
-        drive_left = forces[0] + forces[1]
-        drive_right = forces[2] + forces[3]
-        resist = self.resist_nm * math.tanh(self.yaw_rate_rad_s / p.yaw_resist_rate_rad_s)
-        fric_left, fric_right = self._side_friction(v_left, v_right, drive_left, drive_right, resist, dt)
-        force_total = drive_left + drive_right + fric_left + fric_right
-        moment = half * ((drive_left + fric_left) - (drive_right + fric_right)) - resist
-        self.accel_m_s2 = force_total / p.mass_kg
-        self.speed_m_s += self.accel_m_s2 * dt
-        self.yaw_rate_rad_s += moment / self.inertia_kg_m2 * dt
-        if abs(self.speed_m_s) < 1e-9:
-            self.speed_m_s = 0.0
-        # Semi-implicit Euler: pose from the updated velocities.
-        self.yaw_rad = (self.yaw_rad + self.yaw_rate_rad_s * dt + math.pi) % (2 * math.pi) - math.pi
-        self.north_m += self.speed_m_s * math.cos(self.yaw_rad) * dt
-        self.east_m += self.speed_m_s * math.sin(self.yaw_rad) * dt
-        self._drain_battery(forces, v_left, v_right, dt)
-
-    def _side_friction(self, v_left, v_right, drive_left, drive_right, resist, dt):
-        """Coulomb friction per side with stiction.
-
-        Side velocities couple through mass and yaw inertia: dv_L = (A f_L + B f_R) dt + ...,
-        with A = 1/m + c^2/I and B = 1/m - c^2/I. Each side's friction is the force that would stop
-        it this step, clamped to the Coulomb limit mu m g / 2 (two wheels): solved exactly when both
-        sides stick, else by projected Gauss-Seidel (contraction |B/A| = 0.39, so 8 sweeps suffice).
-        """
-        p = self.p
-        m, inertia, c = p.mass_kg, self.inertia_kg_m2, p.half_track_m
-        diag = 1.0 / m + c * c / inertia
-        cross = 1.0 / m - c * c / inertia
-        yaw_term = c * resist / inertia
-        limit = self.side_friction_n
-        free_left = v_left + dt * (diag * drive_left + cross * drive_right - yaw_term)
-        free_right = v_right + dt * (cross * drive_left + diag * drive_right + yaw_term)
-        # Both sides sticking: the exact 2x2 solution, if within the friction limits.
-        det = (diag * diag - cross * cross) * dt
-        f_left = -(diag * free_left - cross * free_right) / det
-        f_right = -(diag * free_right - cross * free_left) / det
-        if abs(f_left) <= limit and abs(f_right) <= limit:
-            return f_left, f_right
-        for _ in range(8):
-            before = f_left, f_right
-            f_left = min(max(-(free_left + dt * cross * f_right) / (diag * dt), -limit), limit)
-            f_right = min(max(-(free_right + dt * cross * f_left) / (diag * dt), -limit), limit)
-            if (f_left, f_right) == before:      # a fixed point: further sweeps would not change it
-                break
-        return f_left, f_right
-
-    def _drain_battery(self, forces, v_left, v_right, dt):
-        p = self.p
-        mech_w = (abs(forces[0] + forces[1]) * abs(v_left) + abs(forces[2] + forces[3]) * abs(v_right))
-        # Static thrust costs power too (stalled motors): ~ 4 W per newton, a DC-motor rule of thumb.
-        stall_w = 4.0 * (abs(forces[0]) + abs(forces[1]) + abs(forces[2]) + abs(forces[3]))
-        power_w = p.idle_power_w + (mech_w + stall_w) / p.drive_efficiency
-        volts = battery_voltage(p.battery_cells, self.soc)
-        self.current_a = power_w / volts
-        self.soc = max(0.0, self.soc - self.current_a * dt / (p.battery_capacity_ah * 3600.0))
+        """Hold the controls for dt, in steps of at most 1 / rate_hz (ugv.c clamps them, NaN is off;
+        missing channels are off). A dt outside (0, 1000) s is no step."""
+        head = controls[:4]
+        if len(head) < 4:
+            head = list(head) + [0.0] * (4 - len(head))
+        self._controls[:] = head
+        _ugv_step(self._c_ptr, self._controls, dt)
 
     def battery_recharge(self, power_w: float, dt: float) -> None:
         volts = battery_voltage(self.p.battery_cells, self.soc)
         self.soc = min(1.0, self.soc + power_w / volts * dt / (self.p.battery_capacity_ah * 3600.0))
 
     # --- outputs --------------------------------------------------------------------------
-    def _update_truth(self):
-        t = self._truth
-        cy, sy = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
-        t.pos_ned_m[0], t.pos_ned_m[1], t.pos_ned_m[2] = self.north_m, self.east_m, 0.0
-        t.vel_ned_m_s[0], t.vel_ned_m_s[1], t.vel_ned_m_s[2] = self.speed_m_s * cy, self.speed_m_s * sy, 0.0
-        half = 0.5 * self.yaw_rad
-        t.quat_wxyz[0], t.quat_wxyz[1], t.quat_wxyz[2], t.quat_wxyz[3] = math.cos(half), 0.0, 0.0, math.sin(half)
-        t.omega_body_rad_s[0], t.omega_body_rad_s[1], t.omega_body_rad_s[2] = 0.0, 0.0, self.yaw_rate_rad_s
-        f = t.specific_force_body_m_s2
-        f[0], f[1], f[2] = self.accel_m_s2, self.speed_m_s * self.yaw_rate_rad_s, -GRAVITY_M_S2
-        t.battery_remaining = self.soc
-        t.battery_voltage_v = battery_voltage(self.p.battery_cells, self.soc)
-        t.battery_current_a = self.current_a
-        t.on_ground = True
-
     @property
     def truth(self) -> TruthState:
+        """The truth now: brought up to date when read after a step (Python's or C's) or a change."""
+        steps = self._sv[S_STEPS]
+        if self._truth_dirty or steps != self._truth_steps:
+            t = self._truth
+            p, v, q, w, f = t.pos_ned_m, t.vel_ned_m_s, t.quat_wxyz, t.omega_body_rad_s, t.specific_force_body_m_s2
+            # The lists updated in place, in one unpacking (the cheapest way through Python).
+            (p[0], p[1], p[2], v[0], v[1], v[2], q[0], q[1], q[2], q[3], w[0], w[1], w[2], f[0], f[1], f[2],
+             t.battery_remaining, t.battery_voltage_v, t.battery_current_a, on_ground) = self.truth_array().tolist()
+            t.on_ground = on_ground != 0.0
+            self._truth_dirty, self._truth_steps = False, steps
         return self._truth
+
+    def truth_array(self) -> np.ndarray:
+        """The truth now as plantlib.h's COOP_T_* values (one array, refilled by each call)."""
+        _ugv_truth(self._c_ptr, self._truth_ptr)
+        return self._truth_array
+
+    def c_plant(self):
+        """A ctypes pointer to this plant's coop_ugv (valid while the plant lives)."""
+        return self._c_ptr
 
     @property
     def wheel_speeds_rad_s(self):
@@ -234,23 +290,21 @@ class UgvPlant:
         return ((self.speed_m_s + half * self.yaw_rate_rad_s) / r,
                 (self.speed_m_s - half * self.yaw_rate_rad_s) / r)
 
+    def deck_row(self) -> np.ndarray:
+        """The deck as it is now, one COOP_DECK_* row (one array, refreshed by each call)."""
+        _ugv_deck(self._c_ptr, self._deck_ptr)
+        return self._deck
+
     def deck_surface(self, north_m: float, east_m: float):
         """The pad surface under (north, east), or None when the point is off the deck.
 
         Returns (surface_down_m, surface_velocity_ned, yaw_rate_rad_s): what a helicopter standing
         there touches and is carried with.
         """
-        p = self.p
-        cy, sy = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
-        dn, de = north_m - self.north_m, east_m - self.east_m
-        along = dn * cy + de * sy - p.deck_offset_x_m
-        across = -dn * sy + de * cy
-        if abs(along) > p.deck_length_m / 2 or abs(across) > p.deck_width_m / 2:
+        f = self._surface
+        if not _ugv_deck_surface(self._c_ptr, north_m, east_m, f):
             return None
-        # Velocity of the deck point: v_cg + omega x r.
-        vn = self.speed_m_s * cy - self.yaw_rate_rad_s * de
-        ve = self.speed_m_s * sy + self.yaw_rate_rad_s * dn
-        return (-p.deck_height_m, (vn, ve, 0.0), self.yaw_rate_rad_s)
+        return (f[0], (f[1], f[2], f[3]), f[4])
 
     def deck_centre_ned(self):
         p = self.p
