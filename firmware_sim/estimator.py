@@ -1,4 +1,4 @@
-"""State estimator fed by the HIL sensors, never by the plant's truth (unless SITL_EST_TRUTH=1).
+"""State estimator fed by the vehicle's sensors, never by the plant's truth (unless SITL_EST_TRUTH=1).
 
 - Attitude: a complementary (Mahony) filter: gyro integration, corrected by the accelerometer and
   toward magnetic north by the magnetometer, with a gyro-bias integrator. The accelerometer measures
@@ -10,80 +10,164 @@
   rotated to NED and corrected by GPS (horizontal, and vertical blended with the barometer). GPS
   arrives late (its latency); the innovation is formed against the estimate of that moment and the
   correction applied now, which is exact for this linear filter up to the latency's own drift.
+
+The per-sample arithmetic (alignment, attitude filter, prediction, barometer, history) is compiled
+(firmware_sim/c/estimator.c) and runs for every sensor sample; this class keeps the GPS handling,
+the frame and the flags, which run at the GPS and outer-loop rates.
 """
 import math
-from collections import deque
 
-from . import estimator_kernel as k
+import numpy as np
+
+from . import kernels as k
 from .frames import LocalFrame, quat_to_euler
 
 GPS_DELAY_S = 0.1
 
 
 def _vector(first, count, as_tuple=False):
-    """A property over count entries of the estimator's state array (estimator_kernel's layout)."""
+    """A property over count entries of the estimator's state array (kernels.h's layout), read
+    from a list copy of the array made once after each change (the outer layer reads the estimate
+    dozens of times a cycle; a numpy slice costs ten times a list slice)."""
     def get(self):
-        values = self.s[first:first + count].tolist()
+        view = self._view or self._refresh_view()
+        values = view[first:first + count]
         return tuple(values) if as_tuple else values
 
     def put(self, values):
         self.s[first:first + count] = [float(v) for v in values]
+        self._view = None
     return property(get, put)
 
 
+def _flag(index):
+    def put(self, value):
+        self.s[index] = 1.0 if value else 0.0
+        self._view = None
+    return property(lambda self: bool((self._view or self._refresh_view())[index]), put)
+
+
 class Estimator:
-    q = _vector(k.Q, 4)
-    gyro_bias = _vector(k.BIAS, 3)
-    euler = _vector(k.EULER, 3, as_tuple=True)
-    omega = _vector(k.OMEGA, 3)
-    pos = _vector(k.POS, 3)
-    vel = _vector(k.VEL, 3)
-    accel_ned = _vector(k.ACCEL_NED, 3)
-    kin_accel = _vector(k.KIN_ACCEL, 3)
+    q = _vector(k.EST_Q, 4)
+    gyro_bias = _vector(k.EST_BIAS, 3)
+    euler = _vector(k.EST_EULER, 3, as_tuple=True)
+    omega = _vector(k.EST_OMEGA, 3)
+    pos = _vector(k.EST_POS, 3)
+    vel = _vector(k.EST_VEL, 3)
+    accel_ned = _vector(k.EST_ACCEL_NED, 3)
+    kin_accel = _vector(k.EST_KIN_ACCEL, 3)
+    attitude_ok = _flag(k.EST_ATTITUDE_OK)
 
     def __init__(self, params):
         self.params = params.values
-        self.s = k.new_state()                 # attitude, position filter (see estimator_kernel)
+        listeners = getattr(params, "listeners", None)
+        if listeners is not None:
+            listeners.append(lambda name, value: self.refresh_params())
+        self.s = np.zeros(k.EST_N)             # the compiled filters' state (kernels.h)
+        self.s[k.EST_Q] = 1.0
+        for axis in range(3):
+            self.s[k.EST_COV + 3 * axis:k.EST_COV + 3 * axis + 3] = (4.0, 0.0, 1.0)
+        self.s[[k.EST_T, k.EST_ORIGIN_ALT, k.EST_BARO_OFFSET]] = math.nan
+        self.s[k.EST_HIST_HEAD] = k.EST_HIST_LEN - 1
+        self.hist = np.zeros((k.EST_HIST_LEN, k.EST_HIST_ROW))   # (t, pos, vel) for late GPS
+        self.filter_params = np.zeros(k.EP_N)
+        self.sample = np.zeros(k.SENSE_N)
+        self._pos_vel = np.zeros(6)
+        self.ptr = k.pointer(self.s)
+        self.hist_ptr = k.pointer(self.hist)
+        self.params_ptr = k.pointer(self.filter_params)
+        self.sample_ptr = k.pointer(self.sample)
+        self._pos_vel_ptr = k.pointer(self._pos_vel)
+        self._view = None                   # self.s as a list, until the state changes (see _vector)
         self.frame: LocalFrame | None = None
-        self.history = deque(maxlen=64)        # (time, [pos..., vel...]) for late GPS
-        self.attitude_ok = False
         self.position_ok = False
         self.gps_fix = False
         self.last_gps_s = -math.inf
         self.eph_m = 99.0
         self.epv_m = 99.0
         self.satellites = 0
-        self.baro_alt_m = 0.0
-        self.baro_offset = None
-        self.t = None
-        self.init_samples = 0
         self.gps_blocked = False        # failure injection: the GPS driver reports nothing
         self.last_gps_vel = None            # (time, vel) of the previous fix
-        k.warm_up()                         # compile (or load) now, not inside a cycle
+        self.truth_origin = None            # SITL_EST_TRUTH in-process: the frame's origin in the plant's NED
+        self.refresh_params()
+
+    def __deepcopy__(self, memo):
+        """A copy with its own arrays and pointers to them (tests fork a flight in mid-air)."""
+        import copy
+        clone = copy.copy(self)
+        memo[id(self)] = clone
+        for name in ("s", "hist", "filter_params", "sample", "_pos_vel"):
+            setattr(clone, name, getattr(self, name).copy())
+        clone._view = None
+        for name, array in (("ptr", "s"), ("hist_ptr", "hist"), ("params_ptr", "filter_params"),
+                            ("sample_ptr", "sample"), ("_pos_vel_ptr", "_pos_vel")):
+            setattr(clone, name, k.pointer(getattr(clone, array)))
+        clone.frame = copy.deepcopy(self.frame, memo)
+        clone.params = copy.deepcopy(self.params, memo)
+        return clone
+
+    def _refresh_view(self):
+        self._view = self.s.tolist()
+        return self._view
+
+    def changed(self):
+        """The compiled code has changed the state (cycles.py calls it after a run of cycles)."""
+        self._view = None
 
     @property
     def cov(self):
         """Per NED axis: [P_pp, P_pv, P_vv]."""
-        values = self.s[k.COV:k.COV + 9].tolist()
+        values = self.s[k.EST_COV:k.EST_COV + 9].tolist()
         return [values[0:3], values[3:6], values[6:9]]
 
-    # --- attitude ----------------------------------------------------------------------------------
-    def _mag_yaw(self, mag):
-        heading, valid = k.mag_yaw(*mag, self.s[k.EULER], self.s[k.EULER + 1])
-        return heading if valid else None
+    @property
+    def baro_alt_m(self):
+        return (self._view or self._refresh_view())[k.EST_BARO_ALT]
 
-    def _align(self, accel, mag):
-        roll = math.atan2(-accel[1], -accel[2])
-        pitch = math.atan2(accel[0], math.sqrt(accel[1] ** 2 + accel[2] ** 2))
-        self.euler = (roll, pitch, 0.0)
-        yaw = self._mag_yaw(mag) or 0.0
-        from .frames import euler_to_quat
-        self.q = euler_to_quat(roll, pitch, yaw)
-        self.euler = (roll, pitch, yaw)
+    @property
+    def t(self):
+        t = float(self.s[k.EST_T])
+        return None if t != t else t
+
+    # --- entry points ---------------------------------------------------------------------------------
+    def refresh_params(self):
+        """The attitude filter's gains from the parameter table (again whenever a parameter changes)."""
+        p, fp = self.params, self.filter_params
+        kp = p["ATT_W_ACC"]
+        fp[k.EP_KP], fp[k.EP_KI], fp[k.EP_W_MAG] = kp, p["ATT_W_GYRO_BIAS"], p["ATT_W_MAG"] / max(kp, 1e-3)
+
+    def update(self, sensor, gps, truth, now_s):
+        """One estimator step per HIL_SENSOR message (plus the GPS and truth messages that came with it)."""
+        if self.params["SITL_EST_TRUTH"] and truth is not None:
+            self._use_truth(truth, gps, now_s)
+            return
+        m = self.sample
+        m[:] = (sensor.xacc, sensor.yacc, sensor.zacc, sensor.xgyro, sensor.ygyro, sensor.zgyro,
+                sensor.xmag, sensor.ymag, sensor.zmag, sensor.abs_pressure, sensor.pressure_alt, sensor.temperature)
+        k.est_sample(self.ptr, self.hist_ptr, self.params_ptr, self.sample_ptr, now_s)
+        self._view = None
+        self.after_samples(gps, now_s)
+
+    def after_samples(self, gps, now_s):
+        """What follows the compiled samples up to now_s: the GPS fix that arrived (if any) and the
+        position timeout. The newest history entry then holds the corrected estimate, as if the fix
+        had been applied inside that sample."""
+        if gps is not None:
+            self._gps(gps, now_s)
+            k.est_history_refresh(self.ptr, self.hist_ptr)
+        if now_s - self.last_gps_s > 1.0:
+            self.position_ok = False
 
     # --- position ---------------------------------------------------------------------------------
     def _correct(self, axis, innov_pos, innov_vel, r_pos, r_vel):
-        k.correct(self.s, axis, innov_pos, innov_vel, r_pos, r_vel)
+        k.est_correct(self.ptr, axis, innov_pos, innov_vel, r_pos, r_vel)
+        self._view = None
+
+    def _start_frame(self, lat, lon, alt):
+        self.frame = LocalFrame(lat, lon, alt)
+        self.s[k.EST_ORIGIN_ALT] = alt
+        self.s[k.EST_BARO_OFFSET] = math.nan            # the barometer re-anchors to the new frame
+        self._view = None
 
     def _gps(self, gps, now_s):
         if self.gps_blocked:
@@ -96,10 +180,9 @@ class Estimator:
             return
         self.last_gps_s = now_s
         if self.frame is None:
-            self.frame = LocalFrame(lat, lon, alt)
+            self._start_frame(lat, lon, alt)
             self.pos = [0.0, 0.0, 0.0]
             self.vel = [gps.vn / 100.0, gps.ve / 100.0, gps.vd / 100.0]
-            self.baro_offset = None
             return
         meas = self.frame.to_ned(lat, lon, alt)
         vel = (gps.vn / 100.0, gps.ve / 100.0, gps.vd / 100.0)
@@ -129,58 +212,31 @@ class Estimator:
 
     def _state_at(self, t):
         """(position, velocity) the estimate had at time t (the newest before it)."""
-        for ts, state in reversed(self.history):
-            if ts <= t + 1e-9:
-                return state[0:3], state[3:6]
-        return self.pos, self.vel
+        k.est_state_at(self.ptr, self.hist_ptr, t, self._pos_vel_ptr)
+        values = self._pos_vel.tolist()
+        return values[0:3], values[3:6]
 
-    def _baro_down(self, alt_amsl):
-        """The barometer's height as NED down in the local frame (NaN before there is a frame)."""
-        if self.frame is None:
-            return math.nan
-        if self.baro_offset is None:
-            self.baro_offset = alt_amsl - (self.frame.origin[2] - self.s[k.POS + 2])
-        self.baro_alt_m = alt_amsl - self.baro_offset
-        return self.frame.origin[2] - self.baro_alt_m
-
-    # --- entry points ---------------------------------------------------------------------------------
-    def update(self, sensor, gps, truth, now_s):
-        """One estimator step per HIL_SENSOR (plus the GPS and truth messages that came with it)."""
-        dt = 0.01 if self.t is None else min(max(now_s - self.t, 1e-4), 0.1)
-        self.t = now_s
-        params = self.params
-        if params["SITL_EST_TRUTH"] and truth is not None:
-            self._use_truth(truth, gps, now_s)
-            return
-        if self.init_samples < 5:
-            self._align((sensor.xacc, sensor.yacc, sensor.zacc), (sensor.xmag, sensor.ymag, sensor.zmag))
-            self.init_samples += 1
-            if self.frame is not None:
-                k.predict(self.s, sensor.xacc, sensor.yacc, sensor.zacc, dt)
-            baro_down = self._baro_down(sensor.pressure_alt)
-            if baro_down == baro_down:
-                self._correct(2, baro_down - self.s[k.POS + 2], 0.0, k.BARO_VARIANCE_M2, k.NO_MEASUREMENT)
-        else:
-            kp = params["ATT_W_ACC"]
-            k.sensor_cycle(self.s, sensor.xgyro, sensor.ygyro, sensor.zgyro, sensor.xacc, sensor.yacc, sensor.zacc,
-                           sensor.xmag, sensor.ymag, sensor.zmag, kp, params["ATT_W_GYRO_BIAS"],
-                           params["ATT_W_MAG"] / max(kp, 1e-3), dt, self._baro_down(sensor.pressure_alt))
-            self.attitude_ok = True
-        if gps is not None:
-            self._gps(gps, now_s)
-        if now_s - self.last_gps_s > 1.0:
-            self.position_ok = False
-        self.history.append((now_s, self.s[k.POS:k.VEL + 3].tolist()))
-
+    # --- the truth (SITL_EST_TRUTH=1, debugging only) --------------------------------------------------
     def _use_truth(self, truth, gps, now_s):
+        """From HIL_STATE_QUATERNION on the plant link."""
         lat, lon, alt = truth.lat * 1e-7, truth.lon * 1e-7, truth.alt * 1e-3
         if self.frame is None:
-            self.frame = LocalFrame(lat, lon, alt)
+            self._start_frame(lat, lon, alt)
         self.q = list(truth.attitude_quaternion)
         self.euler = quat_to_euler(self.q)
         self.omega = [truth.rollspeed, truth.pitchspeed, truth.yawspeed]
         self.pos = list(self.frame.to_ned(lat, lon, alt))
         self.vel = [truth.vx / 100.0, truth.vy / 100.0, truth.vz / 100.0]
+        self._truth_flags(now_s)
+
+    def start_truth(self, geodetic, ned):
+        """SITL_EST_TRUTH with a plant in this process: the frame at the truth's first position
+        (geodetic, and ned in the plant's frame); the compiled loop then copies the truth."""
+        self._start_frame(*geodetic)
+        self.truth_origin = np.array(ned, dtype=float)
+        self.truth_origin_ptr = k.pointer(self.truth_origin)
+
+    def _truth_flags(self, now_s):
         self.attitude_ok = self.position_ok = self.gps_fix = True
         self.eph_m, self.epv_m, self.satellites = 0.1, 0.1, 20
         self.last_gps_s = now_s

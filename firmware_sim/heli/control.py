@@ -1,5 +1,6 @@
 """Single-rotor helicopter control: the ArduPilot-TradHeli / PX4-multicopter cascade (reference
-vehicle-dynamics.md 2.2, 7.1, 7.2, 7.6), at 400 Hz; the inner loops are compiled (inner_loop.py).
+vehicle-dynamics.md 2.2, 7.1, 7.2, 7.6), at 400 Hz; the inner loops are compiled (inner_loop.py,
+firmware_sim/c/heli_inner.c).
 
   position P -> velocity PID (+ velocity and acceleration feed-forward) -> acceleration
     -> lean angles (tilt limit, hover roll trim)                          } outer, every H_OUTER_DIV
@@ -32,8 +33,12 @@ altitude loop keeps flying the setpoint in both.
 """
 import math
 
+from .. import kernels
 from ..setpoint import Setpoint
 from . import inner_loop
+from .inner_loop import (S_ATT_PITCH, S_ATT_ROLL, S_ATT_YAW, S_COLLECTIVE, S_COLLECTIVE_CMD, S_NAN_SEEN,
+                         S_ON_GROUND, S_OUT, S_OUTER_DT, S_OVERRIDE, S_OVERRIDE_P, S_RUN_TIME, S_SAT, S_SPOOLED,
+                         S_YAW_RATE_FF)
 
 GRAVITY = 9.80665
 DEG = math.pi / 180.0
@@ -82,7 +87,20 @@ class SaturationFlags:
                 f"collective_low={self.collective_low}, collective_high={self.collective_high}, tilt={self.tilt})")
 
 
+def _inner_value(index, kind=float):
+    """A property over the inner loops' state array (the outer loops' targets, the collective, the
+    rotor's run-up clock: both layers read them)."""
+    return property(lambda self: kind(self.inner[index]),
+                    lambda self, value: self.inner.__setitem__(index, float(value)))
+
+
 class HeliController:
+    collective = _inner_value(S_COLLECTIVE)             # after the slew limit
+    collective_cmd = _inner_value(S_COLLECTIVE_CMD)     # the outer loops' command
+    yaw_rate_ff = _inner_value(S_YAW_RATE_FF)
+    run_time_s = _inner_value(S_RUN_TIME)
+    spooled = _inner_value(S_SPOOLED, bool)
+
     def __init__(self, params):
         self.params = params
         self.p = params.values
@@ -95,8 +113,23 @@ class HeliController:
         self.rate_setpoint_override = None
         self.attitude_setpoint_override = None
         self.hover_collective = float(self.p["H_COL_HOVER"])
+        self.inner = inner_loop.new_state()    # shaping, reference model, rate PID, targets (kernels.h S_*)
+        self.inner_ptr = kernels.pointer(self.inner)
         self.reset()
-        inner_loop.warm_up()
+
+    def __deepcopy__(self, memo):
+        """A copy with its own arrays and pointers to them (tests fork a flight in mid-air)."""
+        import copy
+        clone = copy.copy(self)
+        memo[id(self)] = clone
+        for name, value in self.__dict__.items():
+            if name not in ("inner_ptr", "gains_ptr", "params", "p"):
+                setattr(clone, name, copy.deepcopy(value, memo))
+        clone.params, clone.p = copy.deepcopy(self.params, memo), copy.deepcopy(self.p, memo)
+        clone.inner_ptr = kernels.pointer(clone.inner)
+        if hasattr(self, "gains"):
+            clone.gains_ptr = kernels.pointer(clone.gains)
+        return clone
 
     # --- parameters ---------------------------------------------------------------------------------
     def _param_changed(self, name, value):
@@ -111,9 +144,9 @@ class HeliController:
     def _load_params(self):
         p = self.p
         self._dirty = False
-        self._dt_last = None
         self.gains = inner_loop.gains_from_params(p, DEG)
-        self.d_cutoff_hz = p["MC_DTERM_CUTOFF"]
+        self.gains_ptr = kernels.pointer(self.gains)
+        self.inner[inner_loop.S_DT_LAST] = math.nan           # the D-term gain is worked out again
         self.roll_trim = p["ATC_HOVR_ROL_TRM"] * DEG
         self.k_xy = p["MPC_XY_P"]
         self.k_vxy = (p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_D_ACC"], p["MPC_XY_VEL_I_LIM"])
@@ -127,7 +160,7 @@ class HeliController:
         self.hover_learn, self.hover_tc = int(p["H_HOVER_LEARN"]), p["H_HOVER_TC"]
         self.col_zero, self.col_min, self.col_max = p["H_COL_ZERO_THRST"], p["H_COL_MIN"], p["H_COL_MAX"]
         self.col_land_min = p["H_COL_LAND_MIN"]
-        self.rsc_setpoint, self.runup_time = p["H_RSC_SETPOINT"], p["H_RUNUP_TIME"]
+        self.rsc_setpoint = p["H_RSC_SETPOINT"]
         self.tkoff_hgt = p["H_TKOFF_HGT"]
         self.land_vz, self.land_col_frac, self.land_det_t = p["H_LAND_VZ"], p["H_LAND_COL_FRAC"], p["H_LAND_DET_T"]
         self.land_col_rate = p["H_LAND_COL_RATE"]
@@ -137,12 +170,8 @@ class HeliController:
     def reset(self):
         """Back to disarmed-on-the-ground: integrators, shaping, detectors and timers cleared."""
         self.landed = True
-        self.spooled = False
-        self.run_time_s = 0.0
         self.saturated.clear()
-        self.inner = inner_loop.new_state()    # shaping, reference model, rate PID (inner_loop.S_*)
-        self.att_des = [0.0, 0.0, 0.0]         # outer loops' attitude target (roll, pitch, yaw)
-        self.yaw_rate_ff = 0.0
+        self.inner[:] = inner_loop.new_state()     # also the run-up clock, the targets, the collective
         self.vel_int = [0.0, 0.0]
         self.vel_err_prev = None
         self.vel_d = [0.0, 0.0]
@@ -158,7 +187,6 @@ class HeliController:
         self.flying = False
         self.mode = "idle"
         self.cycle = 0
-        self.outer_dt = 0.0
         self.pos_sp = [0.0, 0.0, 0.0]          # diagnostics: last position / velocity targets
         self.vel_sp = [0.0, 0.0, 0.0]
         self.acc_sp = [0.0, 0.0, 0.0]
@@ -170,35 +198,54 @@ class HeliController:
         return self.cycle + 1 >= self.outer_div or self.mode == "idle" or self._dirty
 
     def update(self, sp, est, dt):
+        """One cycle (a sensor sample from the plant link): the Python part, then the inner loops."""
+        out = self.outputs
+        if not self.start_cycle(sp, est, dt):
+            return out
+        kernels.heli_inner(self.inner_ptr, self.gains_ptr, est.ptr, self.inner[inner_loop.S_DT_LAST])
+        self.inner_cycles_done(0)
+        out[0:4] = self.inner[S_OUT:S_OUT + 4].tolist()
+        out[4] = self.rsc_setpoint
+        return out
+
+    def start_cycle(self, sp, est, dt):
+        """A cycle's Python part: parameters, what the setpoint asks for, the cycle's start (compiled:
+        cycle length, run-up clock), the outer loops when due, and the inner loops' inputs. Returns
+        False when idle (outputs zeroed, no inner loops); else the inner loops are to run next, for
+        this cycle and up to inner_cycles_left() - 1 more (which begin in the compiled loop)."""
         if self._dirty:
             self._load_params()
-        if not 1e-5 < dt < 0.1:                 # also NaN: the nominal step
-            dt = 0.0025
-        if dt != self._dt_last:
-            self._dt_last = dt
-            self.gains[inner_loop.G_DTERM] = dt / (dt + 1.0 / (2.0 * math.pi * self.d_cutoff_hz))
-        out = self.outputs
         kind = getattr(sp, "kind", None)
         if kind not in ("ground", "trajectory", "land"):
             if kind == "idle" or self.landed:
-                return self._idle(out)
+                self._idle(self.outputs)
+                return False
             sp, kind = _HOLD, "trajectory"         # no usable setpoint in flight: hold, never cut the motor
         if kind == "ground" and not self.landed:
             sp, kind = _LAND, "land"               # 'ground' while airborne: come down, do not drop
         if not est.attitude_ok and self.landed:
             kind = "ground"
-        self.run_time_s += dt
-        if not self.spooled and self.run_time_s >= self.runup_time:
-            self.spooled = True
-        self.outer_dt += dt
+        kernels.heli_begin_cycle(self.inner_ptr, self.gains_ptr, dt)
         self.cycle += 1
         if self.cycle >= self.outer_div or self.mode == "idle":
             self.cycle = 0
-            self._outer(sp, kind, est, self.outer_dt)
-            self.outer_dt = 0.0
-        self._inner(est, dt)
-        out[4] = self.rsc_setpoint
-        return out
+            inner = self.inner
+            self._outer(sp, kind, est, float(inner[S_OUTER_DT]))
+            inner[S_OUTER_DT] = 0.0
+        self._inner_inputs()
+        return True
+
+    def inner_cycles_left(self):
+        """Cycles the inner loops may run, this one included, before the outer loops are due."""
+        return max(1, self.outer_div - self.cycle)
+
+    def inner_cycles_done(self, begun_elsewhere):
+        """After the inner loops ran: the cycle start_cycle began, and begun_elsewhere more that the
+        compiled loop began itself (they count toward the outer loops' next run)."""
+        self.cycle += begun_elsewhere
+        if self.inner[S_NAN_SEEN]:
+            self.inner[S_NAN_SEEN] = 0.0
+            self._recover()
 
     def _idle(self, out):
         if self.mode != "idle":
@@ -216,8 +263,7 @@ class HeliController:
     # --- outer loops (H_OUTER_DIV) ------------------------------------------------------------------
     def _outer(self, sp, kind, est, dt):
         sat, inner = self.saturated, self.inner      # the inner loops' output limits, as of their last cycle
-        sat.roll, sat.pitch, sat.yaw = (int(inner[inner_loop.S_SAT]), int(inner[inner_loop.S_SAT + 1]),
-                                        int(inner[inner_loop.S_SAT + 2]))
+        sat.roll, sat.pitch, sat.yaw = int(inner[S_SAT]), int(inner[S_SAT + 1]), int(inner[S_SAT + 2])
         pos, vel = est.pos, est.vel
         yaw = est.euler[2]
         if self.ground_down is None:
@@ -354,9 +400,8 @@ class HeliController:
             yaw_rate_ff = 0.0
             vi[0] *= 1.0 - min(dt, 1.0)
             vi[1] *= 1.0 - min(dt, 1.0)
-        att = self.att_des
-        att[0], att[1], att[2] = roll, pitch, yaw_sp
-        self.yaw_rate_ff = yaw_rate_ff
+        inner[S_ATT_ROLL], inner[S_ATT_PITCH], inner[S_ATT_YAW] = roll, pitch, yaw_sp
+        inner[S_YAW_RATE_FF] = yaw_rate_ff
         # Collective: linear thrust model about the hover point, boosted for the actual tilt.
         qw, qx, qy, qz = est.q
         cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)         # R33: body z vs vertical
@@ -445,44 +490,30 @@ class HeliController:
         self.vz_int = 0.0
         self.vel_int[0] = self.vel_int[1] = 0.0
         self.vel_err_prev = None
-        att = self.att_des
-        att[0], att[1], att[2] = 0.0, 0.0, est.euler[2]
-        self.yaw_rate_ff = 0.0
+        inner = self.inner
+        inner[S_ATT_ROLL], inner[S_ATT_PITCH], inner[S_ATT_YAW] = 0.0, 0.0, est.euler[2]
+        inner[S_YAW_RATE_FF] = 0.0
         self.collective_cmd = self.col_land_min
         sat = self.saturated
         sat.tilt = sat.collective_high = False
         sat.collective_low = True
 
     # --- inner loops (every cycle) ------------------------------------------------------------------
-    def _inner(self, est, dt):
-        """The 400 Hz loops (inner_loop.py): attitude target -> rates -> cyclic, tail, collective."""
+    def _inner_inputs(self):
+        """What the inner loops hold until the outer loops run again, besides the attitude targets."""
+        inner = self.inner
+        inner[S_ON_GROUND] = 1.0 if self.landed or self.land_maybe else 0.0
         override = self.rate_setpoint_override
         if override is None:
-            rp = rq = rr = 0.0
+            inner[S_OVERRIDE] = 0.0
+            inner[S_OVERRIDE_P:S_OVERRIDE_P + 3] = 0.0
         else:
-            rp, rq, rr = _finite(override[0], 0.0), _finite(override[1], 0.0), _finite(override[2], 0.0)
-        s = self.inner
-        att = self.att_des
-        u_lat, u_lon, u_ped, col, nan_seen = inner_loop.inner_step(
-            s, self.gains, est.s, self.collective, self.collective_cmd, self.landed or self.land_maybe, self.spooled,
-            att[0], att[1], att[2], self.yaw_rate_ff, override is not None, rp, rq, rr, dt)
-        self.collective = col
-        if nan_seen:
-            self._recover()
-        out = self.outputs
-        out[0] = u_lat
-        out[1] = u_lon
-        out[2] = u_ped
-        out[3] = col
+            inner[S_OVERRIDE] = 1.0
+            inner[S_OVERRIDE_P:S_OVERRIDE_P + 3] = [_finite(override[i], 0.0) for i in range(3)]
 
     def _recover(self):
-        """A NaN reached an output (a NaN estimate or parameter): clear the loop states (its output is 0)."""
-        s = self.inner
-        s[inner_loop.S_INT:inner_loop.S_INT + 3] = 0.0
-        s[inner_loop.S_RATE_D:inner_loop.S_RATE_D + 3] = 0.0
-        s[inner_loop.S_PREV_VALID] = 0.0
-        s[inner_loop.S_SHAPED_VALID] = 0.0
-        s[inner_loop.S_SRATE:inner_loop.S_SRATE + 3] = 0.0
+        """A NaN reached an output (a NaN estimate or parameter): the compiled loop cleared its states
+        (its output is 0); clear the outer loops' too."""
         self.vel_int = [0.0, 0.0]
         self.vel_err_prev = None
         self.vel_d = [0.0, 0.0]

@@ -1,0 +1,120 @@
+/* The autopilot's compiled layer: the estimator's per-sample filters, the helicopter's inner loops,
+ * and the loop that runs them against a plant hosted in this process (plant_abi.h) for every
+ * sensor cycle between two runs of the Python outer layer (navigator, outer loops, services).
+ *
+ * State lives in caller-owned float64 arrays (numpy, held by estimator.py and heli/control.py);
+ * the layouts below are exported to Python by name (layout.c). Floating point as in the plant
+ * library: IEEE double, no contraction, libm, so runs are reproducible bit for bit.
+ */
+#ifndef COOP_KERNELS_H
+#define COOP_KERNELS_H
+#include <stdint.h>
+
+#include "plant_abi.h"
+
+/* ---- estimator state ------------------------------------------------------------------------- */
+enum {
+    EST_Q = 0,             /* attitude quaternion w, x, y, z (body -> NED) */
+    EST_BIAS = 4,          /* gyro bias estimate */
+    EST_EULER = 7,         /* roll, pitch, yaw of Q */
+    EST_OMEGA = 10,        /* bias-corrected body rates */
+    EST_POS = 13,          /* NED position ... */
+    EST_VEL = 16,          /* ... and velocity */
+    EST_COV = 19,          /* per axis (n, e, d): P_pp, P_pv, P_vv */
+    EST_ACCEL_NED = 28,    /* specific force rotated to NED plus gravity: the kinematic acceleration */
+    EST_KIN_ACCEL = 31,    /* NED acceleration from successive GPS velocities (attitude reference) */
+    EST_T = 34,            /* time of the last sample [s]; NaN before the first */
+    EST_INIT_SAMPLES = 35, /* samples used to align the attitude (5, then the filter runs) */
+    EST_ATTITUDE_OK = 36,
+    EST_ORIGIN_ALT = 37,   /* AMSL altitude of the local frame's origin; NaN while there is no frame */
+    EST_BARO_OFFSET = 38,  /* barometer altitude minus the estimate's, fixed at the first sample; NaN before */
+    EST_BARO_ALT = 39,     /* barometer altitude in the frame's datum [m AMSL] */
+    EST_HIST_HEAD = 40,    /* history ring: index of the newest entry ... */
+    EST_HIST_COUNT = 41,   /* ... and how many there are */
+    EST_N = 42
+};
+/* History of (time, position, velocity), newest last, for measurements that arrive late. */
+enum { EST_HIST_LEN = 64, EST_HIST_ROW = 7 };
+/* Estimator parameters (from the parameter table, refreshed by Python when they change). */
+enum { EP_KP, EP_KI, EP_W_MAG, EP_N };
+
+/* One IMU/magnetometer/barometer sample (COOP_SENSE_* layout) taken at now_s. */
+void coop_est_sample(double *s, double *hist, const double *params, const double *sample, double now_s);
+/* The estimate at the truth (SITL_EST_TRUTH): truth in the plant's NED, origin_ned = where the
+ * estimator's frame has its origin in that NED. */
+void coop_est_truth(double *s, const double *truth, const double *origin_ned);
+/* Kalman update of one axis by a position and a velocity innovation (r_vel huge: no velocity). */
+void coop_est_correct(double *s, int axis, double innov_pos, double innov_vel, double r_pos, double r_vel);
+/* (position, velocity) the estimate had at time t: the newest history entry at or before it,
+ * or the current estimate when there is none. */
+void coop_est_state_at(const double *s, const double *hist, double t, double *pos_vel);
+/* Rewrite the newest history entry with the current estimate (after a correction at its time). */
+void coop_est_history_refresh(const double *s, double *hist);
+/* Tilt-compensated magnetic heading (true north); returns 0 when the field is too weak to tell. */
+int coop_mag_yaw(double mx, double my, double mz, double roll, double pitch, double *heading);
+
+/* ---- helicopter inner loops ------------------------------------------------------------------ */
+enum {
+    S_SHAPED = 0,          /* roll, pitch, yaw of the shaped attitude target */
+    S_SHAPED_VALID = 3,    /* 0 until the target is seeded from the estimate */
+    S_SRATE = 4,           /* its Euler-angle rates */
+    S_REF = 7,             /* rate reference model: rate ... */
+    S_REFD = 10,           /* ... and its derivative */
+    S_RATE_D = 13,         /* filtered derivative of the measured rates */
+    S_PREV = 16,           /* last measured rates ... */
+    S_PREV_VALID = 19,     /* ... once there is one */
+    S_INT = 20,            /* rate integrators */
+    S_SAT = 23,            /* roll, pitch, yaw output saturation: +1 / -1 limited in that direction */
+    S_RATE_SP = 26,        /* body-rate set-point (diagnostics) */
+    S_RUN_TIME = 29,       /* time since arming the rotor [s] */
+    S_SPOOLED = 30,        /* 1 once the rotor counts as at speed (H_RUNUP_TIME after arming) */
+    S_OUTER_DT = 31,       /* time since the outer loops last ran [s] */
+    S_DT_LAST = 32,        /* cycle length the D-term filter gain was worked out for (NaN: none) */
+    S_COLLECTIVE = 33,     /* collective after the slew limit */
+    S_NAN_SEEN = 34,       /* set when a NaN reached an output (the outer loops clear their states) */
+    /* inputs from the outer loops, held until they run again */
+    S_ATT_ROLL = 35, S_ATT_PITCH = 36, S_ATT_YAW = 37, S_YAW_RATE_FF = 38,
+    S_COLLECTIVE_CMD = 39,
+    S_ON_GROUND = 40,      /* landed or letting down in a landing: integrators leak, no yaw loop */
+    S_OVERRIDE = 41,       /* 1: body-rate set-point below instead of the attitude loop */
+    S_OVERRIDE_P = 42, S_OVERRIDE_Q = 43, S_OVERRIDE_R = 44,
+    S_OUT = 45,            /* outputs: lateral, longitudinal, pedal, collective */
+    S_N = 49
+};
+enum {
+    G_COL_SLEW, G_INPUT_K, G_ACC_R, G_ACC_P, G_ACC_Y, G_RMAX_P, G_RMAX_Q, G_RMAX_R, G_YAW_AUTO, G_KATT_R,
+    G_KATT_P, G_KATT_Y, G_FF_C1_P, G_FF_C1_Q, G_FF_C1_R, G_FF_C2_P, G_FF_C2_Q, G_REF_W2, G_REF_2ZW,
+    G_DTERM, G_I_LEAK, G_I_FREEZE, G_COL_ZERO, G_YAW_TRIM, G_COL2YAW, G_COL_LAND_MIN,
+    G_RATE_PID = 26,       /* per axis (roll, pitch, yaw): P, I, D, FF, integrator limit */
+    G_DTERM_CUTOFF_HZ = 41, G_RUNUP_TIME = 42, G_RSC_SETPOINT = 43,
+    G_N = 44
+};
+
+/* The start of an active cycle: the cycle length (sanitised), the D-term gain for it, the rotor's
+ * run-up clock and the outer loops' elapsed time. Returns the cycle length used. */
+double coop_heli_begin_cycle(double *s, double *g, double dt);
+/* The inner loops for one cycle on the estimate est; outputs into s[S_OUT..]. */
+void coop_heli_inner(double *s, const double *g, const double *est, double dt);
+
+/* ---- the loop over a hosted plant --------------------------------------------------------------
+ * What one autopilot's loop works on, set up once (firmware_sim/cycles.py keeps it current). */
+typedef struct coop_cycles {
+    const coop_plant *plant;
+    double *est, *hist;
+    const double *est_params;
+    double *heli_s, *heli_g;        /* the helicopter's inner loops (NULL on a rover) */
+    double *controls;               /* 16: held outputs (rover, idle) or those the inner loops write */
+    double *sample;                 /* COOP_SENSE_N: the last sensor sample */
+    const double *truth_origin;     /* non-NULL: estimate = truth (SITL_EST_TRUTH), frame origin in its NED */
+    int64_t period_us;
+    double period_s;
+} coop_cycles;
+
+/* n sensor cycles, the first at first_us [us of simulated time]:
+ *   [helicopter, heli_active: inner loops of cycle i] -> plant step(controls, period_s)
+ *   -> sensors at the next cycle -> estimator (or the truth)
+ * so it returns with the estimate of the cycle after the last one, where the Python outer layer
+ * runs next. begun: the first cycle's coop_heli_begin_cycle has been done by the caller. */
+void coop_run_cycles(const coop_cycles *c, int64_t first_us, int n, int heli_active, int begun);
+
+#endif
