@@ -10,16 +10,20 @@ import time
 
 from records.session import ALL_LINKS, RunRecording
 
-from . import cores
+from . import cores, cosim
+from .launcher import Launcher
 from .plants import xplane_plant
 from .ports import ports_for
 from .sensors import SensorNoise
 from .truthlog import TruthLog
+from .vehicles import KINDS
 from .world import VehicleSpec, WindSpec, World
 
-KINDS = ("rover", "heli")
-SPAWN_SPACING_M = 3.0
+SPAWN_SPACING_M = 3.0           # between neighbours of the spawn grid
+SPAWN_ROW = 10                  # vehicles per row of the grid
 DEFAULT_HOME = (39.6766, -104.9619, 1640.0)     # University of Denver campus, where the paper flew
+CONNECT_DEADLINE_S = 30.0       # for the autopilots to come up, plus CONNECT_PER_VEHICLE_S each
+CONNECT_PER_VEHICLE_S = 0.5
 
 
 def parse_home(text):
@@ -52,12 +56,26 @@ def parse_cpu(text):
 
 
 def parse_vehicles(text):
-    kinds = [v.strip() for v in text.split(",") if v.strip()]
-    for kind in kinds:
+    """'rover,heli', with counts: 'heli*100', 'rover*10,heli*10'."""
+    kinds = []
+    for item in (v.strip() for v in text.split(",")):
+        if not item:
+            continue
+        kind, star, count = item.partition("*")
+        kind = kind.strip()
         if kind not in KINDS:
             raise argparse.ArgumentTypeError(f"unknown vehicle {kind!r}; known: {', '.join(KINDS)}")
+        try:
+            n = int(count) if star else 1
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{item!r}: a count is a whole number, e.g. heli*10") from None
+        if not 1 <= n <= 254:
+            raise argparse.ArgumentTypeError(f"{item!r}: count {n} outside 1..254")
+        kinds += [kind] * n
     if not kinds:
         raise argparse.ArgumentTypeError("name at least one vehicle")
+    if len(kinds) > 254:
+        raise argparse.ArgumentTypeError(f"{len(kinds)} vehicles: at most 254 (MAVLink system ids)")
     return kinds
 
 
@@ -74,12 +92,20 @@ def parse_wind(text):
 
 
 def spawn_points(kinds):
-    """Rovers side by side; a helicopter starts on the first rover's deck, or beside the others."""
-    points = [(0.0, SPAWN_SPACING_M * i, 0.0) for i in range(len(kinds))]
+    """Rovers on a grid (rows of SPAWN_ROW, SPAWN_SPACING_M apart); the n-th helicopter starts on the
+    n-th rover's deck, and helicopters beyond the rovers' count on a grid spot of their own, north
+    of the rovers."""
     rovers = [i for i, k in enumerate(kinds) if k == "rover"]
-    for i, kind in enumerate(kinds):
-        if kind == "heli" and rovers:
-            points[i] = points[rovers[0]]
+    helis = [i for i, k in enumerate(kinds) if k == "heli"]
+    points = [None] * len(kinds)
+
+    def grid(n, first_row):
+        return (SPAWN_SPACING_M * (first_row + n // SPAWN_ROW), SPAWN_SPACING_M * (n % SPAWN_ROW), 0.0)
+    for n, i in enumerate(rovers):
+        points[i] = grid(n, 0)
+    rover_rows = -(-len(rovers) // SPAWN_ROW)
+    for n, i in enumerate(helis):
+        points[i] = points[rovers[n]] if n < len(rovers) else grid(n - len(rovers), rover_rows)
     return points
 
 
@@ -118,8 +144,14 @@ def build_parser():
                     help="shift every port and sysid by K, to run a second stack side by side")
     ap.add_argument("--host", default="127.0.0.1", help="address to bind all links to (default loopback)")
     ap.add_argument("--gcs-port", type=int, default=14550, help="UDP port the GCS listens on")
-    ap.add_argument("--sensor-rate", type=float, help="HIL_SENSOR rate of every vehicle [Hz] "
+    ap.add_argument("--sensor-rate", type=float, help="control-cycle (HIL_SENSOR) rate of every vehicle [Hz] "
                     "(default: rover 50, heli 400)")
+    ap.add_argument("--plant-link", choices=["hosted", "mavlink"], default="hosted",
+                    help="hosted (default): each vehicle's internal plant runs in its autopilot's process and "
+                         "meets the world every co-simulation step; mavlink: the world steps it and serves the "
+                         "PX4 simulator link, TCP 4560+i, as for X-Plane")
+    ap.add_argument("--cosim-rate", type=float, default=cosim.DEFAULT_RATE_HZ, metavar="HZ",
+                    help=f"co-simulation steps per simulated second (default {cosim.DEFAULT_RATE_HZ:g})")
     ap.add_argument("--noise", default="default", choices=["default", "rtk", "truth"], help="sensor noise preset")
     ap.add_argument("--wind", type=parse_wind, default=WindSpec(),
                     help="SPEED_M_S,DIR_FROM_DEG[,none|light|moderate|severe]: mean wind and Dryden turbulence")
@@ -150,17 +182,26 @@ def endpoint_table(kinds, offset, gcs_port, host):
     return "\n".join(rows)
 
 
-def start_autopilot(index, kind, args, tap=None):
+def autopilot_argv(index, spec, args, tap=None):
+    """The vehicle's `python -m firmware_sim` options ("{fd0}": its end of the co-simulation link)."""
     p = ports_for(index, args.instance_offset, args.gcs_port)
-    cmd = [sys.executable, "-m", "firmware_sim", "--vehicle", kind, "--instance", str(p.instance),
-           "--sysid", str(p.sysid), "--host", args.host, "--sim-host", args.host, "--gcs-port", str(args.gcs_port),
-           "--param-file", os.path.join(args.param_dir, f"{kind}-{p.sysid}.json")]
+    argv = ["--vehicle", spec.kind, "--instance", str(p.instance),
+            "--sysid", str(p.sysid), "--host", args.host, "--sim-host", args.host, "--gcs-port", str(args.gcs_port),
+            "--param-file", os.path.join(args.param_dir, f"{spec.kind}-{p.sysid}.json")]
+    if spec.hosted:
+        wind = args.wind
+        argv += ["--plant", "hosted", "--cosim-fd", "{fd0}", "--index", str(index), "--world-seed", str(args.seed),
+                 "--spawn", ",".join(repr(v) for v in (*spec.spawn_ned_m[:2], math.degrees(spec.spawn_yaw_rad))),
+                 "--noise", args.noise, "--wind", f"{wind.speed_m_s!r},{wind.dir_from_deg!r},{wind.turbulence}",
+                 "--home", ",".join(repr(float(v)) for v in args.home)]
+        if args.sensor_rate:
+            argv += ["--sensor-rate", repr(args.sensor_rate)]
     mission = args.missions.get(index)
     if mission:
-        cmd += ["--mission", mission] + (["--autostart"] if args.autostart else [])
+        argv += ["--mission", mission] + (["--autostart"] if args.autostart else [])
     if tap:
-        cmd += ["--tap", tap]
-    return subprocess.Popen(cmd)
+        argv += ["--tap", tap]
+    return argv
 
 
 def start_recording(world, args):
@@ -182,7 +223,8 @@ def main(argv=None):
     args.missions = parse_missions(args.mission)
     spawns = spawn_points(args.vehicles)
     specs = [VehicleSpec(kind, ports_for(i, args.instance_offset).plant_tcp, spawn_ned_m=spawns[i],
-                         sensor_rate_hz=args.sensor_rate) for i, kind in enumerate(args.vehicles)]
+                         sensor_rate_hz=args.sensor_rate, hosted=args.plant_link == "hosted",
+                         sysid=ports_for(i, args.instance_offset).sysid) for i, kind in enumerate(args.vehicles)]
     log = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
     try:     # X-Plane vehicles: one link per vehicle, on its fixed local port
         xplane = xplane_plant.make_plants(args, [ports_for(i, args.instance_offset).xplane_udp
@@ -194,9 +236,12 @@ def main(argv=None):
                  "(use --instance-offset)")
     for i, plant in xplane.items():
         specs[i].plant = plant
+        specs[i].hosted = False                   # X-Plane is stepped by the world, on the simulator link
     try:
         world = World(specs, home=args.home, seed=args.seed, speedup=args.speedup, bind_host=args.host,
-                      noise=SensorNoise.preset(args.noise), log=log, wind=args.wind)
+                      noise=SensorNoise.preset(args.noise), log=log, wind=args.wind, cosim_rate_hz=args.cosim_rate)
+    except ValueError as exc:
+        sys.exit(f"error: {exc}")
     except OSError as exc:
         sys.exit(f"error: cannot open the plant ports ({exc}); is another stack running? "
                  "(use --instance-offset)")
@@ -207,10 +252,17 @@ def main(argv=None):
     signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
     recording = start_recording(world, args) if args.record else None
     tap = recording.tap_address if recording else None
-    children = [start_autopilot(i, kind, args, tap) for i, kind in enumerate(args.vehicles)]
+    started = time.monotonic()
+    launcher = Launcher()
+    children = []
+    for i, spec in enumerate(specs):
+        end = world.vehicle_ends.pop(i, None)
+        children.append(launcher.start(autopilot_argv(i, spec, args, tap), [end.fileno()] if end else []))
+        if end:
+            end.close()                           # the vehicle holds it now: its exit closes the link
     # After the recorder has started: it works in parallel, on whatever core is free.
-    core = cores.choose(args.cpu, fast_lockstep=math.isinf(args.speedup))
-    for pid in [0] + [child.pid for child in children]:
+    core = cores.choose(args.cpu, fast_lockstep=math.isinf(args.speedup), vehicles=len(children))
+    for pid in [0, launcher.server.pid] + [child.pid for child in children]:
         cores.pin(pid, core)
     truth_log = TruthLog(args.truth_log, world) if args.truth_log else None
     print(endpoint_table(args.vehicles, args.instance_offset, args.gcs_port, args.host), flush=True)
@@ -219,14 +271,16 @@ def main(argv=None):
     print(f"world: home {args.home}, seed {args.seed}, speed-up {speed}{placed}; Ctrl-C stops", flush=True)
     code = 0
     try:
-        deadline = time.monotonic() + 30
-        while any(s.conn is None for s in world.slots) and not stopping:
+        deadline = started + CONNECT_DEADLINE_S + CONNECT_PER_VEHICLE_S * len(children)
+        while not world.all_connected() and not stopping:
             if time.monotonic() > deadline or any(c.poll() is not None for c in children):
-                print("error: an autopilot did not start or connect", file=sys.stderr)
+                missing = ", ".join(s.label for s in world.slots if not s.ready)
+                print(f"error: an autopilot did not start or connect ({missing})", file=sys.stderr)
                 code = 1
                 break
             world._poll(0.2)
         if code == 0:
+            log(f"world: {len(children)} autopilots up in {time.monotonic() - started:.1f} s")
             world.run(duration_s=args.duration, should_stop=lambda: bool(stopping) or
                       any(c.poll() is not None for c in children),
                       progress_every_s=None if args.quiet else 10.0)
@@ -243,6 +297,7 @@ def main(argv=None):
                 child.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 child.kill()
+        launcher.close()
         if truth_log:
             truth_log.close()
         if recording:

@@ -1,10 +1,11 @@
-"""Which CPU core a lockstep stack runs on.
+"""Which CPU cores a lockstep stack runs on (`bridge up --cpu`).
 
-In lockstep at --speedup max the world and the autopilots never compute at the same time: each
-waits for the other's message. On one core a hand-over is a plain context switch (~10 us); across
-two cores each one wakes an idle core (~60 us of CPU and ~130 us of wall time per round trip on
-these machines), which at 400 exchanges per simulated second costs more than the simulation itself.
-So a lockstep stack running as fast as it can is kept on one core; a paced stack is left alone.
+At --speedup max a single vehicle and the world never compute at the same time: each waits for the
+other's message at every co-simulation step (or every cycle on the simulator link). On one core a
+hand-over is a plain context switch (~10 us); across two cores each one wakes an idle core (~60 us
+of CPU and ~130 us of wall time per round trip on these machines). So a one-vehicle stack running as
+fast as it can is kept on one core. With more vehicles they run their steps at the same time, and
+every core there is helps: placement is left to the kernel, as it is for a paced stack.
 """
 import os
 
@@ -26,14 +27,15 @@ def available():
     return os.sched_getaffinity(0)
 
 
-def choose(cpu, fast_lockstep: bool):
+def choose(cpu, fast_lockstep: bool, vehicles: int = 1):
     """The core to pin the world and its autopilots to, or None to leave placement to the kernel."""
     if cpu == "all":
         return None
     if cpu == "auto":
         # The last allowed core: clients started before the stack (a test, MAVSDK's server) tend
         # to sit on the first ones.
-        return max(available()) if fast_lockstep and len(available()) > 1 else None
+        alone = fast_lockstep and vehicles == 1 and len(available()) > 1
+        return max(available()) if alone else None
     return cpu
 
 

@@ -13,7 +13,7 @@ class TruthLog:
         if world.step_count % self.every:
             return
         for i, slot in enumerate(world.slots):
-            t = slot.plant.truth
+            t = slot.truth
             values = [*t.pos_ned_m, *t.vel_ned_m_s, *t.quat_wxyz, t.battery_remaining]
             self.file.write(f"{world.time_s:.4f},{i}," + ",".join(repr(v) for v in values) + "\n")
 

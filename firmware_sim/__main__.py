@@ -1,17 +1,23 @@
 """python -m firmware_sim: run one simulated autopilot (normally started by `python -m bridge up`).
 
-Ports default to DESIGN section 1 for the given --instance: plant TCP 4560+i (connect), MAVSDK UDP
-14540+i (send, from 14580+i), GCS UDP 14550 (send, from 18570+i), GCS TCP 5760+10i (listen).
+Ports default to DESIGN section 1 for the given --instance: MAVSDK UDP 14540+i (send, from 14580+i),
+GCS UDP 14550 (send, from 18570+i), GCS TCP 5760+10i (listen), and with `--plant mavlink` the PX4
+simulator link, TCP 4560+i (connect). With `--plant hosted` the vehicle's plant runs in this process
+(bridge's plant library) and meets the world on an inherited co-simulation link.
+
+This entry point composes the autopilot with its plant: the only place firmware_sim meets bridge.
 """
 import argparse
 import os
 import signal
 import sys
 
+from bridge import hosted
 from missions.formats import PlanError, read_any
 from records.tap import TapSender, parse_address
 
 from .autopilot import Autopilot
+from .plant_link import PlantLink
 
 
 def parse_args(argv=None):
@@ -34,7 +40,17 @@ def parse_args(argv=None):
                     help="send a copy of every packet on the GCS links to a recorder (python -m bridge up --record)")
     ap.add_argument("--tap-plant", action="store_true",
                     help="with --tap, the plant link too (our bridge records it from its own end)")
+    ap.add_argument("--plant", choices=["mavlink", "hosted"], default="mavlink",
+                    help="mavlink: a simulator on the PX4 simulator link, TCP 4560+i (default); hosted: the "
+                         "internal plant in this process, co-simulated with the world (bridge up sets it up)")
+    hosted.add_arguments(ap)
     return ap.parse_args(argv)
+
+
+def make_plant(args, sysid, log):
+    if args.plant == "mavlink":
+        return PlantLink(args.sim_host, 4560 + args.instance, sysid, log)
+    return hosted.from_args(args, args.vehicle, sysid, log)
 
 
 def main(argv=None):
@@ -44,11 +60,15 @@ def main(argv=None):
     if not 1 <= sysid <= 254:
         sys.exit(f"error: sysid {sysid} outside 1..254")
     param_file = args.param_file or os.path.join("var", "params", f"{args.vehicle}-{sysid}.json")
+    log = lambda text: print(text, flush=True)      # noqa: E731
     try:
-        ap = Autopilot(args.vehicle, sysid, (args.sim_host, 4560 + i), (args.gcs_host, args.gcs_port),
+        plant = make_plant(args, sysid, log)
+    except ValueError as exc:
+        sys.exit(f"error: {exc}")
+    try:
+        ap = Autopilot(args.vehicle, sysid, plant, (args.gcs_host, args.gcs_port),
                        (args.host, 18570 + i), (args.offboard_host, 14540 + i), (args.host, 14580 + i),
-                       (args.host, 5760 + 10 * i), param_file=param_file,
-                       log=lambda text: print(text, flush=True))
+                       (args.host, 5760 + 10 * i), param_file=param_file, log=log)
     except OSError as exc:
         sys.exit(f"error: cannot open the autopilot's ports ({exc}); is another instance running?")
     tap = attach_tap(ap, args, sysid) if args.tap else None      # before anything is sent
@@ -62,7 +82,8 @@ def main(argv=None):
         sys.exit("error: --autostart needs --mission")
     signal.signal(signal.SIGTERM, ap.stop)
     signal.signal(signal.SIGINT, ap.stop)
-    print(f"[{args.vehicle}{sysid}] autopilot up: sysid {sysid}, plant tcp {args.sim_host}:{4560 + i}, "
+    where = f"plant tcp {args.sim_host}:{4560 + i}" if args.plant == "mavlink" else "plant hosted"
+    print(f"[{args.vehicle}{sysid}] autopilot up: sysid {sysid}, {where}, "
           f"gcs udp ->{args.gcs_port}, mavsdk udp ->{14540 + i}, tcp :{5760 + 10 * i}", flush=True)
     if args.profile:
         import cProfile

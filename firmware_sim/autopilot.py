@@ -1,6 +1,8 @@
-"""The autopilot process: one per vehicle. It owns no physics: it reads sensors over the plant link,
-estimates, runs guidance and control, writes actuators back, and serves every GCS-facing MAVLink
-microservice on its links. Single-threaded: one poll loop, so no locks and a deterministic order.
+"""The autopilot process: one per vehicle. It writes no physics: it estimates from its plant's sensors,
+runs guidance and control, and serves every GCS-facing MAVLink microservice on its links. Its plant is
+either hosted in this process (bridge/hosted.py, stepped by the compiled loop) or a simulator on the
+PX4 simulator link (plant_link.py); cycles.py runs the control cycles for either. Single-threaded:
+one poll loop, so no locks and a deterministic order.
 """
 import math
 from collections import deque
@@ -15,18 +17,17 @@ from . import modes
 from .clock import Clock
 from .commander import Commander
 from .commands import CommandService
+from .cycles import HostedCycles, SimulatorCycles
 from .estimator import Estimator
 from .links import Framer, TcpServerLink, UdpLink, all_peers
 from .mission import MissionItem, MissionService
 from .navigator import Navigator
 from .params import ParamService, ParamStore
-from .plant_link import PlantLink
 from .state import VehicleState
 from .signing import Signing
 from .streams import Telemetry
 
 C = mavlink
-PLANT_LOST_AFTER_S = 1.0          # wall clock without HIL_SENSOR (the simulator is a wall-clock peer)
 STATUSTEXT_CHUNK = 50
 BATTERY_FAULT_REMAINING = 0.12     # what an injected "wrong" battery monitor reports
 
@@ -43,8 +44,9 @@ def vehicle_profile(kind):
 
 
 class Autopilot:
-    def __init__(self, kind, sysid, plant_addr, gcs_remote, gcs_local, offboard_remote, offboard_local,
+    def __init__(self, kind, sysid, plant, gcs_remote, gcs_local, offboard_remote, offboard_local,
                  tcp_addr, param_file=None, log=print):
+        """plant: a hosted plant (bridge/hosted.py) or a PlantLink to a simulator (plant_link.py)."""
         self.kind = kind
         self.profile = vehicle_profile(kind)
         self.log = log
@@ -64,7 +66,6 @@ class Autopilot:
                                    self.clock, self, self.allowed_modes())
         self.telemetry = Telemetry(self)
         self.commands = CommandService(self)
-        self.plant = PlantLink(*plant_addr, sysid, log)
         self.signing = Signing(f"{param_file}.signing" if param_file else None, log)
         self.framer = Framer(sysid, self.signing)
         self.links = [UdpLink("gcs", gcs_local, gcs_remote, self.framer),
@@ -72,13 +73,11 @@ class Autopilot:
         self.tcp = TcpServerLink("tcp", tcp_addr, self.framer)
         # poll(2) directly: at 400 Hz the selectors module's bookkeeping costs more than the wait itself.
         self.poller = select.poll()
-        self.watched = {}            # fd -> ("plant" | "udp" | "accept" | "tcp", link)
+        self.watched = {}            # fd -> callable() when it is readable
         for link in self.links:
-            self._watch(link.sock, "udp", link)
-        self._watch(self.tcp.server, "accept", None)
-        self.pending_gps = None
+            self.watch(link.sock.fileno(), lambda link=link: self._serve_udp(link))
+        self.watch(self.tcp.server.fileno(), self._accept_tcp)
         self.last_gps = None
-        self.last_truth = None
         self.setpoint = None        # the navigator's latest, held between its runs
         self.last_sensor_t = None
         self.load = 0.0
@@ -89,11 +88,15 @@ class Autopilot:
         self.landing_fixes = deque()     # (sim time, target NED) of the last LANDING_TARGETs
         self.statustext_id = 0
         self.steps = 0
+        self.plant = plant
+        self.cycles = HostedCycles(self, plant) if getattr(plant, "hosted", False) else SimulatorCycles(self, plant)
 
     def attach_tap(self, tap):
         """Give every link a copy function for recording: tap(link_name, direction, raw_bytes)."""
-        for link in (*self.links, self.tcp, self.plant):
+        for link in (*self.links, self.tcp):
             link.tap = tap
+        if not getattr(self.plant, "hosted", False):      # a hosted plant's link is recorded by the world
+            self.plant.tap = tap
 
     def allowed_modes(self):
         return modes.ROVER_MODES if self.kind == "rover" else modes.HELI_MODES
@@ -246,7 +249,7 @@ class Autopilot:
         elif kind == "FILE_TRANSFER_PROTOCOL":
             self._ftp_nak(msg, peer)
         elif kind == "LANDING_TARGET":
-            self._landing_target(msg)
+            self.landing_target(msg)
         elif kind == "SETUP_SIGNING":
             self._setup_signing(msg)
 
@@ -311,7 +314,7 @@ class Autopilot:
             self.signing.configure(peer.parser)
         self.statustext(text, 5)
 
-    def _landing_target(self, msg):
+    def landing_target(self, msg):
         """LANDING_TARGET with a position: absolute local NED, or relative (NED offset / body FRD)."""
         if not getattr(msg, "position_valid", 0) or self.est.frame is None:
             return
@@ -354,23 +357,44 @@ class Autopilot:
         peer.send(C.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(),
                                                            list(reply)))
 
-    # --- plant link ---------------------------------------------------------------------------------------
-    def handle_plant(self):
-        for msg in self.plant.receive():
-            msg_id = msg.get_msgId()
-            if msg_id == C.MAVLINK_MSG_ID_HIL_SENSOR:      # the common case first: every cycle
-                self.step(msg)
-            elif msg_id == C.MAVLINK_MSG_ID_HIL_GPS:
-                self.pending_gps = msg
-                self.last_gps = msg
-            elif msg_id == C.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
-                self.last_truth = msg
-            elif msg_id == C.MAVLINK_MSG_ID_BATTERY_STATUS:
-                self._battery(msg)
-            elif msg_id == C.MAVLINK_MSG_ID_LANDING_TARGET:     # the simulated downward camera
-                self._landing_target(msg)
+    # --- the control cycle's Python part (cycles.py runs it) -------------------------------------
+    def cycle_start(self, time_usec):
+        """The clock at a cycle's start; returns the time since the last cycle."""
+        now_s = time_usec * 1e-6
+        dt = 0.01 if self.last_sensor_t is None else max(now_s - self.last_sensor_t, 1e-4)
+        self.last_sensor_t = now_s
+        self.clock.advance(time_usec)
+        self.steps += 1
+        if not self.state.plant_ok:
+            self.state.plant_ok = True
+            if self.plant_lost_reported:
+                self.statustext("Simulator link restored", 5)
+                self.plant_lost_reported = False
+        return dt
 
-    def _battery(self, msg):
+    def vehicle_checks(self):
+        """Home once there is a position, failsafes while armed, --autostart."""
+        if self.state.home is None:
+            self.commander.ensure_home()
+        if self.state.armed:
+            self.commander.check_failsafes()
+        if self.autostart:
+            self._autostart()
+
+    def navigate(self):
+        """The navigator's setpoint, where the controller's outer loops will read it."""
+        if self.setpoint is None or not self.state.armed or self.controller.wants_setpoint():
+            self.setpoint = self.navigator.update()
+
+    def controls_changed(self, controls):
+        self.state.throttle = sum(controls[:4]) / 4 if self.kind == "rover" else (controls[3] + 1) / 2
+
+    def account_load(self, busy_s, simulated_s):
+        """SYS_STATUS.load: the share of the simulated time this process spent computing it."""
+        self.load = 0.98 * self.load + 0.02 * min(busy_s / max(simulated_s, 1e-6), 1.0)
+
+    def battery(self, msg):
+        """BATTERY_STATUS from the plant (the battery monitor)."""
         s = self.state
         s.battery_voltage_v = msg.voltages[0] / 1000.0 if msg.voltages[0] != 65535 else s.battery_voltage_v
         s.battery_current_a = msg.current_battery / 100.0 if msg.current_battery >= 0 else 0.0
@@ -378,38 +402,6 @@ class Autopilot:
             s.battery_remaining = msg.battery_remaining / 100.0
         if self.battery_fault:
             s.battery_remaining = min(s.battery_remaining, BATTERY_FAULT_REMAINING)
-
-    def step(self, sensor):
-        """One control cycle, run for each HIL_SENSOR: estimate, command, actuate, report."""
-        started = time.perf_counter()
-        now_s = sensor.time_usec * 1e-6
-        dt = 0.01 if self.last_sensor_t is None else max(now_s - self.last_sensor_t, 1e-4)
-        self.last_sensor_t = now_s
-        self.clock.advance(sensor.time_usec)
-        self.steps += 1
-        if not self.state.plant_ok:
-            self.state.plant_ok = True
-            if self.plant_lost_reported:
-                self.statustext("Simulator link restored", 5)
-                self.plant_lost_reported = False
-        wants_truth = bool(self.params["SITL_EST_TRUTH"])
-        if wants_truth != self.plant.truth_every_cycle:
-            self.plant.want_truth_every_cycle(wants_truth, dt)
-        self.est.update(sensor, self.pending_gps, self.last_truth, self.clock.sim_s)
-        self.pending_gps = None
-        if self.state.home is None:
-            self.commander.ensure_home()
-        if self.state.armed:
-            self.commander.check_failsafes()
-        if self.autostart:
-            self._autostart()
-        if self.setpoint is None or not self.state.armed or self.controller.wants_setpoint():
-            self.setpoint = self.navigator.update()
-        controls = self.controller.update(self.setpoint, self.est, dt)
-        self.state.throttle = sum(controls[:4]) / 4 if self.kind == "rover" else (controls[3] + 1) / 2
-        self.plant.send_actuators(sensor.time_usec, controls, self.state.armed)
-        self.telemetry.tick()
-        self.load = 0.98 * self.load + 0.02 * min((time.perf_counter() - started) / dt, 1.0)
 
     def _autostart(self):
         """--autostart: arm and start the stored mission as soon as the vehicle is ready (sim time)."""
@@ -419,16 +411,10 @@ class Autopilot:
                 self.autostart = False
 
     def _check_plant(self):
-        now = self.clock.wall()
-        if not self.plant.connected:
-            if self.plant.try_connect(now):
-                self._watch(self.plant.sock, "plant", None)
-            lost = True
-        else:
-            lost = self.clock.last_sim_wall is not None and now - self.clock.last_sim_wall > PLANT_LOST_AFTER_S
+        lost = self.cycles.housekeeping(self.clock.wall())
         if lost and self.state.plant_ok:
             self.state.plant_ok = False
-            if self.plant.connected_once and not self.plant_lost_reported:
+            if self.cycles.connected_once and not self.plant_lost_reported:
                 self.plant_lost_reported = True
                 self.statustext("Simulator link lost: actuators off, sensors unhealthy", 2)
 
@@ -437,26 +423,11 @@ class Autopilot:
         last_housekeeping = 0.0
         while self.running:
             for fd, _ in self.poller.poll(50):
-                what, link = self.watched.get(fd, (None, None))
-                if what is None:
+                on_readable = self.watched.get(fd)
+                if on_readable is None:
                     self.poller.unregister(fd)
-                elif what == "plant":
-                    if self.plant.connected:
-                        self.handle_plant()
-                    if not self.plant.connected:
-                        self._unwatch(fd)
-                elif what == "udp":
-                    for peer, msg in link.receive():
-                        self._serve(peer, msg)
-                elif what == "accept":
-                    conn = self.tcp.accept()
-                    if conn:
-                        self._watch(conn, "tcp", conn)
-                elif what == "tcp":
-                    for peer, msg in self.tcp.receive_from(link):
-                        self._serve(peer, msg)
-                    if link not in self.tcp.clients:
-                        self._unwatch(fd)
+                else:
+                    on_readable()
             now = time.monotonic()
             if now - last_housekeeping > 0.05:
                 last_housekeeping = now
@@ -465,11 +436,27 @@ class Autopilot:
                 self.telemetry.heartbeat_floor()
         self.close()
 
-    def _watch(self, sock, what, link):
-        self.poller.register(sock.fileno(), select.POLLIN)
-        self.watched[sock.fileno()] = (what, link)
+    def _serve_udp(self, link):
+        for peer, msg in link.receive():
+            self._serve(peer, msg)
 
-    def _unwatch(self, fd):
+    def _accept_tcp(self):
+        conn = self.tcp.accept()
+        if conn:
+            fd = conn.fileno()
+            self.watch(fd, lambda: self._serve_tcp(conn, fd))
+
+    def _serve_tcp(self, conn, fd):
+        for peer, msg in self.tcp.receive_from(conn):
+            self._serve(peer, msg)
+        if conn not in self.tcp.clients:
+            self.unwatch(fd)
+
+    def watch(self, fd, on_readable):
+        self.poller.register(fd, select.POLLIN)
+        self.watched[fd] = on_readable
+
+    def unwatch(self, fd):
         """By number: the socket may be closed already (its fd must leave the poll set all the same)."""
         if self.watched.pop(fd, None) is not None:
             self.poller.unregister(fd)
@@ -478,7 +465,7 @@ class Autopilot:
         self.running = False
 
     def close(self):
-        self.plant.close("autopilot stopping")
+        self.cycles.close()
         for link in self.links:
             link.close()
         self.tcp.close()

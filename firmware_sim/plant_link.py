@@ -13,6 +13,8 @@ RECONNECT_INTERVAL_S = 1.0
 
 
 class PlantLink:
+    hosted = False          # a simulator on the link, not a plant in this process (cycles.py)
+
     def __init__(self, host, port, sysid, log=print):
         self.address = (host, port)
         self.sysid = sysid

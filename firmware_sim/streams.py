@@ -136,7 +136,7 @@ class Telemetry:
             base |= C.MAV_MODE_FLAG_GUIDED_ENABLED | C.MAV_MODE_FLAG_STABILIZE_ENABLED
         elif s.mode == "MANUAL":
             base |= C.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-        if not s.plant_ok and self.ap.plant.connected_once:
+        if not s.plant_ok and self.ap.cycles.connected_once:
             status = C.MAV_STATE_CRITICAL
         elif s.failsafe:
             status = C.MAV_STATE_CRITICAL

@@ -5,7 +5,7 @@
 
 The world's "out" (sensors) is the vehicle's "in": records are filed in the vehicle's direction, as
 the autopilots' own taps are. Only world.time_s, world.step_count, world.dt and each
-world.slots[i].plant.truth (pos_ned_m, vel_ned_m_s, quat_wxyz, battery_remaining) are read.
+world.slots[i].truth (pos_ned_m, vel_ned_m_s, quat_wxyz, battery_remaining) are read.
 """
 from . import tap as tapwire
 
@@ -33,7 +33,7 @@ class WorldTap:
             return
         sim_us = int(round(world.time_s * 1e6))
         for i, slot in enumerate(world.slots):
-            t = slot.plant.truth
+            t = slot.truth
             payload = tapwire.TRUTH.pack(*t.pos_ned_m, *t.vel_ned_m_s, *t.quat_wxyz, t.battery_remaining)
             self.sender.add(tapwire.KIND_TRUTH, self.sysids[i], 0, "truth", payload, sim_us=sim_us)
 

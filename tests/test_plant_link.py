@@ -15,7 +15,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from bridge.ports import ports_for  # noqa: E402
-from bridge.world import TRUTH_DEFAULT_RATE_HZ, VehicleSpec, World  # noqa: E402
+from bridge.simulator_link import TRUTH_DEFAULT_RATE_HZ  # noqa: E402
+from bridge.world import VehicleSpec, World  # noqa: E402
 from tests.bench.harness import ROOT, process_cpu_s  # noqa: E402
 
 HIL_STATE_QUATERNION = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION

@@ -197,16 +197,18 @@ class TrafficFeed:
         if world.time_s < self._next_s:
             return
         self._next_s = world.time_s + self.period_s
-        poses = [self._pose(world, slot.plant) for slot in world.slots]
+        poses = [self._pose(world, slot) for slot in world.slots]
         for i, slot in enumerate(world.slots):
-            if isinstance(slot.plant, XPlanePlant):
-                slot.plant.show_traffic([p for j, p in enumerate(poses) if j != i and p is not None])
+            plant = getattr(slot, "plant", None)
+            if isinstance(plant, XPlanePlant):
+                plant.show_traffic([p for j, p in enumerate(poses) if j != i and p is not None])
 
     @staticmethod
-    def _pose(world, plant):
+    def _pose(world, slot):
+        plant = getattr(slot, "plant", None)
         if isinstance(plant, XPlanePlant) and not plant.has_fix:
             return None
-        t = plant.truth
+        t = slot.truth
         lat, lon, alt = world.frame.to_geodetic(*t.pos_ned_m)
         roll, pitch, yaw = (math.degrees(a) for a in euler_from_quat(t.quat_wxyz))
         return lat, lon, alt, yaw % 360.0, pitch, roll

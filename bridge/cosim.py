@@ -1,0 +1,222 @@
+"""The co-simulation link between the world and a vehicle that hosts its own plant (DESIGN 3).
+
+A vehicle on the internal plant steps its physics inside its autopilot's process; the world meets it
+once per co-simulation step (`--cosim-rate`, 50 Hz of simulated time by default) to exchange what the
+vehicles share and to grant the next step. Every vehicle runs a step on what the world sent at its
+start, so a run is deterministic for a seed however the processes are scheduled.
+
+Transport: one end of a Unix stream socket pair made by `bridge up` and inherited by the vehicle's
+process: no address, no port, nothing else can join it. Messages: MAVLink 2, common dialect, so the
+link records into a tlog and reads in any MAVLink tool like the others (it is recorded as the
+vehicle's "plant" link). Step k runs simulated time from k * T to (k + 1) * T, T = the step in us.
+
+  vehicle -> world, once on connecting
+    HEARTBEAT                  its MAV_TYPE and system id: the vehicle is ready for step 0
+  world -> vehicle, at the start of step k
+    ODOMETRY  (one per deck)   a UGV's deck it may touch, at k T: header system id = that UGV's,
+                               pose and velocity in local NED (frame and child frame MAV_FRAME_LOCAL_NED),
+                               yaw rate as yawspeed
+    COMMAND_INT MAV_CMD_USER_1 the step grant: x = k, y = T [us], param1 = charging power [W]
+                               (the helicopter is parked on a deck with its motor off)
+  vehicle -> world, at the end of step k (its ground truth at (k + 1) T)
+    ODOMETRY                   pose, velocity (local NED), body rates
+    EXTENDED_SYS_STATE         landed_state ON_GROUND (touching the ground or a deck) / IN_AIR: on a change
+    HIL_ACTUATOR_CONTROLS      the outputs it held (flags: MAV_MODE_FLAG_SAFETY_ARMED): when arming or the
+                               motor's state changes, and once a simulated second
+    BATTERY_STATUS             volts, amps, remaining %, current_consumed = mAh used from full: at step 0
+                               and once a simulated second
+    COMMAND_ACK MAV_CMD_USER_1 the step is done: result_param2 = k
+
+A vehicle between two steps extrapolates the decks over the step (constant speed and yaw rate).
+Positions are float32 on the wire: well under a millimetre within kilometres of home.
+"""
+import math
+import socket
+import time
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavwire import Decoder, Encoder
+
+from .plants.state import TruthState
+from .vehicles import battery_capacity_ah
+
+COSIM_STEP = mavlink.MAV_CMD_USER_1
+DEFAULT_RATE_HZ = 50.0
+LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
+NO_COVARIANCE = [math.nan] + [0.0] * 20           # ODOMETRY: "unknown" (first element NaN)
+TO_VEHICLE = (mavlink.MAVLink_odometry_message, mavlink.MAVLink_command_int_message)
+TO_WORLD = (mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_odometry_message,
+            mavlink.MAVLink_battery_status_message, mavlink.MAVLink_extended_sys_state_message,
+            mavlink.MAVLink_hil_actuator_controls_message, mavlink.MAVLink_command_ack_message)
+RECV_BYTES = 1 << 16
+
+
+def socket_pair():
+    """(world end, vehicle end): the vehicle end is inherited by the vehicle's process."""
+    world_end, vehicle_end = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+    world_end.setblocking(False)
+    return world_end, vehicle_end
+
+
+def step_us(rate_hz: float) -> int:
+    return int(round(1e6 / rate_hz))
+
+
+@dataclass
+class Pose:
+    """What one vehicle reports of itself, and what a deck is to the others (SI, local NED)."""
+    time_us: int
+    pos: tuple
+    vel: tuple
+    quat: tuple
+    rates: tuple
+
+
+def yaw_of(quat) -> float:
+    w, x, y, z = quat
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def odometry(pack, pose: Pose):
+    """An ODOMETRY frame of a pose."""
+    return pack(mavlink.MAVLink_odometry_message, pose.time_us, LOCAL_NED, LOCAL_NED, *pose.pos, list(pose.quat),
+                *pose.vel, *pose.rates, NO_COVARIANCE, NO_COVARIANCE, 0, mavlink.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+
+
+def pose_of(msg) -> Pose:
+    return Pose(msg.time_usec, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), tuple(msg.q),
+                (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+
+
+class Link:
+    """One end of the link: framing, and reads that never block."""
+
+    def __init__(self, sock, sysid, receives):
+        self.sock = sock
+        self.encoder = Encoder(sysid, 1, TO_WORLD + TO_VEHICLE)
+        self.decoder = Decoder(receives)
+        self.tap = None                 # callable("in" | "out", raw bytes): the recorder's copy
+
+    def fileno(self):
+        return self.sock.fileno()
+
+    def send(self, data: bytes) -> bool:
+        if self.tap:
+            self.tap("out", data)
+        try:
+            self.sock.sendall(data)
+            return True
+        except OSError:
+            return False
+
+    def receive(self):
+        """The messages waiting, or None once the other end has gone."""
+        try:
+            data = self.sock.recv(RECV_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError:
+            data = b""
+        if not data:
+            return None
+        if self.tap:
+            self.tap("in", data)
+        return self.decoder.feed(data)
+
+    def close(self):
+        self.sock.close()
+
+
+class CosimSlot:
+    """The world's side of one hosted vehicle: its link, what it last reported, the step it runs."""
+
+    hosted = True
+
+    def __init__(self, world, index, spec, sock):
+        self.world = world
+        self.index = index
+        self.spec = spec
+        self.kind = spec.kind
+        self.sysid = spec.sysid
+        self.label = f"{spec.kind}{index}"
+        self.link = Link(sock, 0, TO_WORLD)
+        self.link.tap = self._tap
+        self.truth = TruthState(pos_ned_m=list(spec.spawn_ned_m))
+        self.pose = None                # the last reported Pose
+        self.capacity_mah = battery_capacity_ah(spec.kind) * 1000.0
+        self.controls = [0.0] * 16
+        self.on_ground = True
+        self.ready = False              # HEARTBEAT received: it runs steps
+        self.awaiting = False
+        self.asked_at_wall = 0.0
+        self.gone = False
+        self.deck_frame = b""           # its ODOMETRY as a deck, for the helicopters (UGVs only)
+        self._deck_encoder = None
+
+    def _tap(self, direction, data):
+        if self.world.tap:
+            self.world.tap(self.index, direction, data)
+
+    def waiting(self) -> bool:
+        return self.awaiting
+
+    def stop_waiting(self):
+        self.awaiting = False
+
+    def grant(self, index, step_us, decks: bytes, charge_w: float):
+        """Send step `index`: the decks it may touch, then the grant."""
+        frame = self.link.encoder.pack(mavlink.MAVLink_command_int_message, self.sysid, 1, 0, COSIM_STEP, 0, 0,
+                                       charge_w, 0.0, 0.0, 0.0, index, step_us, 0.0)
+        if self.link.send(decks + frame):
+            self.awaiting = True
+            self.asked_at_wall = time.monotonic()
+        else:
+            self._lost("send failed")
+
+    def read(self):
+        msgs = self.link.receive()
+        if msgs is None:
+            self._lost("closed the link")
+            return
+        t = self.truth
+        for msg in msgs:
+            msg_id = msg.get_msgId()
+            if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY:
+                pose = self.pose = pose_of(msg)
+                t.pos_ned_m, t.vel_ned_m_s, t.quat_wxyz = list(pose.pos), list(pose.vel), list(pose.quat)
+                t.omega_body_rad_s = list(pose.rates)
+            elif msg_id == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
+                t.battery_voltage_v = msg.voltages[0] / 1000.0
+                t.battery_current_a = msg.current_battery / 100.0
+                t.battery_remaining = max(0.0, 1.0 - msg.current_consumed / self.capacity_mah)
+            elif msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+                self.on_ground = t.on_ground = msg.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+            elif msg_id == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                self.controls = msg.controls
+            elif msg_id == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
+                self.awaiting = False
+            elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT and not self.ready:
+                self.ready = True
+                self.world.log(f"[world] {self.label}: autopilot connected (hosted plant)")
+        if self.kind == "rover" and self.pose is not None:
+            self.deck_frame = odometry(self.deck_encoder(), self.pose)
+
+    def deck_encoder(self):
+        """An encoder with this UGV's system id: its deck goes to the helicopters under its name."""
+        if self._deck_encoder is None:
+            self._deck_encoder = Encoder(self.sysid, 1, (mavlink.MAVLink_odometry_message,))
+        return self._deck_encoder.pack
+
+    def _lost(self, why):
+        if not self.gone:
+            self.world.log(f"[world] {self.label}: autopilot {why} at t={self.world.time_s:.2f}s")
+        self.gone = True
+        self.awaiting = False
+        self.world.unwatch(self.link.sock)
+
+    def close(self):
+        if not self.gone:
+            self.world.unwatch(self.link.sock)
+        self.link.close()

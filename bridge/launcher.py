@@ -1,0 +1,101 @@
+"""Autopilot processes for `bridge up`, started by one fork server (python -m firmware_sim.forkserver)
+that has imported everything once: milliseconds a vehicle instead of an interpreter's start-up, and
+shared pages instead of a copy of every module per vehicle. bridge knows the server only by its
+command line and its control protocol (documented there); it never imports firmware_sim.
+"""
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+REPLY_TIMEOUT_S = 60.0
+
+
+class Launcher:
+    def __init__(self, cwd=None):
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self.server = subprocess.Popen([sys.executable, "-m", "firmware_sim.forkserver",
+                                        "--control-fd", str(theirs.fileno())], pass_fds=[theirs.fileno()], cwd=cwd)
+        theirs.close()
+        self.control = ours
+        self.exits = {}                 # pid -> exit code of the children that ended
+
+    def start(self, argv, fds=()):
+        """A vehicle's autopilot, as `python -m firmware_sim ARGV`; fds are handed down ("{fd0}", ...)."""
+        socket.send_fds(self.control, [json.dumps({"argv": list(argv)}).encode()], list(fds))
+        deadline = time.monotonic() + REPLY_TIMEOUT_S
+        while True:
+            reply = self._read(max(0.0, deadline - time.monotonic()))
+            if reply is None:
+                raise RuntimeError("the autopilot fork server did not answer "
+                                   f"(exit code {self.server.poll()})")
+            if "pid" in reply:
+                return Child(self, reply["pid"])
+
+    def _read(self, timeout_s):
+        """One reply (exit reports are filed on the way), or None on a timeout or a dead server."""
+        self.control.settimeout(timeout_s)
+        try:
+            data = self.control.recv(4096)
+        except (socket.timeout, BlockingIOError):
+            return None
+        if not data:
+            return None
+        reply = json.loads(data)
+        if "exit" in reply:
+            self.exits[reply["exit"]] = reply["code"]
+        return reply
+
+    def collect_exits(self):
+        """File the exit reports waiting, without blocking."""
+        while self._read(0.0) is not None:
+            pass
+
+    def close(self):
+        self.control.close()               # the server stops its children and exits
+        try:
+            self.server.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.server.kill()
+            self.server.wait()
+
+
+class Child:
+    """A forked autopilot, with the subprocess.Popen methods bridge up uses."""
+
+    def __init__(self, launcher, pid):
+        self.launcher = launcher
+        self.pid = pid
+
+    @property
+    def returncode(self):
+        return self.launcher.exits.get(self.pid)
+
+    def poll(self):
+        if self.pid not in self.launcher.exits:
+            self.launcher.collect_exits()
+        return self.returncode
+
+    def wait(self, timeout=None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(f"autopilot {self.pid}", timeout)
+            self.launcher._read(0.05)
+        return self.returncode
+
+    def send_signal(self, sig):
+        if self.poll() is None:
+            try:
+                os.kill(self.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def terminate(self):
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self):
+        self.send_signal(signal.SIGKILL)

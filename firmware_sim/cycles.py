@@ -1,0 +1,218 @@
+"""The autopilot's control cycles, paced by its plant (DESIGN 3). Two plants, one cycle:
+
+  SimulatorCycles  the PX4 simulator MAVLink API (plant_link.py, TCP 4560+i): one cycle per
+                   HIL_SENSOR, answered with HIL_ACTUATOR_CONTROLS (X-Plane, external simulators,
+                   `bridge up --plant-link mavlink`).
+  HostedCycles     a plant hosted in this process (bridge/hosted.py): the world grants a
+                   co-simulation step, and the compiled loop (kernels.run_cycles) runs every sensor
+                   cycle of it against the plant, returning to Python only where the outer layer runs.
+
+A cycle's Python part (Autopilot.cycle_start / outer_layer) is the same in both: the slower sensors
+(GPS, landing camera, battery), home, failsafes, the navigator and the outer loops. On the simulator
+link it runs every cycle; with a hosted plant it runs where the outer loops are due (100 Hz on the
+helicopter, every 50 Hz cycle on the rover), the compiled loop running the cycles between.
+"""
+import ctypes
+import time
+
+import numpy as np
+
+from . import kernels
+
+PLANT_LOST_AFTER_S = 1.0          # wall clock without a cycle (the simulator is a wall-clock peer)
+
+
+class SimulatorCycles:
+    """One control cycle per HIL_SENSOR from a simulator on the plant link."""
+
+    def __init__(self, ap, link):
+        self.ap = ap
+        self.link = link
+        self.pending_gps = None
+        self.last_truth = None
+        self.fd = None                   # the link's socket as watched (it may be closed by now)
+
+    @property
+    def connected_once(self):
+        return self.link.connected_once
+
+    def housekeeping(self, now_wall):
+        """Reconnect; True while the plant is lost."""
+        link = self.link
+        if not link.connected:
+            if link.try_connect(now_wall):
+                self.fd = link.sock.fileno()
+                self.ap.watch(self.fd, self.on_readable)
+            return True
+        return self.ap.clock.last_sim_wall is not None and now_wall - self.ap.clock.last_sim_wall > PLANT_LOST_AFTER_S
+
+    def on_readable(self):
+        link, ap = self.link, self.ap
+        if link.connected:
+            for msg in link.receive():
+                msg_id = msg.get_msgId()
+                if msg_id == 107:                                  # HIL_SENSOR: every cycle
+                    self.cycle(msg)
+                elif msg_id == 113:                                # HIL_GPS
+                    self.pending_gps = msg
+                    ap.last_gps = msg
+                elif msg_id == 115:                                # HIL_STATE_QUATERNION
+                    self.last_truth = msg
+                elif msg_id == 147:                                # BATTERY_STATUS
+                    ap.battery(msg)
+                elif msg_id == 149:                                # LANDING_TARGET: the downward camera
+                    ap.landing_target(msg)
+        if not link.connected and self.fd is not None:
+            ap.unwatch(self.fd)
+            self.fd = None
+
+    def cycle(self, sensor):
+        ap = self.ap
+        started = time.perf_counter()
+        dt = ap.cycle_start(sensor.time_usec)
+        wants_truth = bool(ap.params["SITL_EST_TRUTH"])
+        if wants_truth != self.link.truth_every_cycle:
+            self.link.want_truth_every_cycle(wants_truth, dt)
+        ap.est.update(sensor, self.pending_gps, self.last_truth, ap.clock.sim_s)
+        self.pending_gps = None
+        ap.vehicle_checks()
+        ap.navigate()
+        controls = ap.controller.update(ap.setpoint, ap.est, dt)
+        ap.controls_changed(controls)
+        self.link.send_actuators(sensor.time_usec, controls, ap.state.armed)
+        ap.telemetry.tick()
+        ap.account_load(time.perf_counter() - started, dt)
+
+    def close(self):
+        self.link.close("autopilot stopping")
+
+
+class HostedCycles:
+    """Every control cycle of each co-simulation step the world grants a plant hosted in this process."""
+
+    def __init__(self, ap, plant):
+        self.ap = ap
+        self.plant = plant
+        self.connected_once = True
+        self.gone = False
+        self.controls = [0.0] * 16       # what the vehicle holds (the last the loops wrote)
+        self.block_left = 0              # cycles of a block a step's end cut short (they run next)
+        self.block_active = False
+        self.heli = ap.kind == "heli"
+        est = ap.est
+        self.compiled_controls = np.zeros(16)
+        self.compiled = kernels.Cycles(plant=plant.abi, est=est.ptr, hist=est.hist_ptr, est_params=est.params_ptr,
+                                       controls=kernels.pointer(self.compiled_controls), sample=est.sample_ptr,
+                                       period_us=plant.period_us, period_s=plant.period_s)
+        self.compiled_ref = ctypes.byref(self.compiled)
+        self.heli_gains = None           # the gain array the compiled loop points at
+        if self.heli:
+            self.compiled.heli_s = ap.controller.inner_ptr
+        self.fd = plant.fileno()
+        ap.watch(self.fd, self.on_readable)
+
+    def housekeeping(self, now_wall):
+        if self.gone:
+            return True
+        last = self.ap.clock.last_sim_wall
+        return last is not None and now_wall - last > PLANT_LOST_AFTER_S
+
+    def on_readable(self):
+        steps = self.plant.receive()
+        if steps is None:
+            if not self.gone:
+                self.gone = True
+                self.ap.log(f"[{self.ap.kind}{self.ap.state.sysid}] the world closed the co-simulation link")
+                self.ap.unwatch(self.fd)
+                self.ap.stop()
+            return
+        for step in steps:
+            self.run(step)
+
+    def run(self, step):
+        """Every control cycle of one granted step; the step's end goes back to the world."""
+        ap, plant = self.ap, self.plant
+        started = time.perf_counter()
+        cycle, end = step.first_cycle, step.first_cycle + step.cycles
+        period_us = plant.period_us
+        while cycle < end:
+            now_us = cycle * period_us
+            dt = ap.cycle_start(now_us)
+            self._slow_sensors(now_us)
+            if self.block_left:
+                n, active, begun = min(self.block_left, end - cycle), self.block_active, False
+                self.block_left -= n
+            else:
+                n, active = self._outer_layer(dt)
+                begun = active
+                if n > end - cycle:
+                    self.block_left, n = n - (end - cycle), end - cycle
+                    self.block_active = active
+            self._run_compiled(now_us, n, active, begun)
+            ap.last_sensor_t = (now_us + (n - 1) * period_us) * 1e-6
+            ap.telemetry.tick()
+            cycle += n
+        plant.finish(step, self.controls, ap.state.armed)
+        ap.account_load(time.perf_counter() - started, step.cycles * plant.period_s)
+
+    def _slow_sensors(self, now_us):
+        """GPS, landing camera, battery: what became due now, then the estimator's GPS part."""
+        ap = self.ap
+        est = ap.est
+        events = self.plant.events(now_us)
+        if events is not None:
+            gps, target, battery = events
+            if gps is not None:
+                ap.last_gps = gps
+            if target is not None:
+                ap.landing_target(target)
+            if battery is not None:
+                ap.battery(battery)
+        else:
+            gps = None
+        if ap.params["SITL_EST_TRUTH"]:
+            if est.truth_origin is None:
+                est.start_truth(self.plant.truth_geodetic(), self.plant.truth_ned())
+                self.compiled.truth_origin = est.truth_origin_ptr
+            est._truth_flags(ap.clock.sim_s)
+        else:
+            if est.truth_origin is not None:
+                est.truth_origin = self.compiled.truth_origin = None
+            est.after_samples(gps, ap.clock.sim_s)
+
+    def _outer_layer(self, dt):
+        """The cycle's Python part: checks, navigator, controller. Returns (cycles until the outer
+        layer runs again, whether the helicopter's inner loops run)."""
+        ap = self.ap
+        ap.vehicle_checks()
+        ap.navigate()
+        controls = self.controls
+        if self.heli:
+            ctl = ap.controller
+            if not ctl.start_cycle(ap.setpoint, ap.est, dt):
+                controls[0] = controls[1] = controls[2] = controls[3] = controls[4] = 0.0
+                self.compiled_controls[:5] = 0.0
+                return ctl.outer_div, False
+            return ctl.inner_cycles_left(), True
+        out = ap.controller.update(ap.setpoint, ap.est, dt)
+        controls[0:4] = out[0:4]
+        self.compiled_controls[0:4] = controls[0:4]
+        ap.controls_changed(controls)
+        return 1, False
+
+    def _run_compiled(self, now_us, n, active, begun):
+        ap = self.ap
+        if active:
+            ctl = ap.controller
+            if ctl.gains is not self.heli_gains:          # reloaded parameters: a new gain array
+                self.heli_gains = ctl.gains
+                self.compiled.heli_g = ctl.gains_ptr
+        kernels.run_cycles(self.compiled_ref, now_us, n, active, begun)
+        ap.est.changed()
+        if active:
+            self.controls[0:5] = self.compiled_controls[0:5].tolist()
+            ap.controls_changed(self.controls)
+            ap.controller.inner_cycles_done(n - 1 if begun else n)
+
+    def close(self):
+        self.plant.close()
