@@ -280,7 +280,7 @@ def main(argv=None):
                 break
             world._poll(0.2)
         if code == 0:
-            log(f"world: {len(children)} autopilots up in {time.monotonic() - started:.1f} s")
+            print(f"world: {len(children)} autopilots up in {time.monotonic() - started:.1f} s", flush=True)
             world.run(duration_s=args.duration, should_stop=lambda: bool(stopping) or
                       any(c.poll() is not None for c in children),
                       progress_every_s=None if args.quiet else 10.0)
@@ -306,5 +306,6 @@ def main(argv=None):
             for problem in recording.problems():
                 print(f"warning: recording: {problem}", file=sys.stderr, flush=True)
         world.close()
-    print(f"world stopped at t={world.time_s:.2f}s", flush=True)
+    factor = "" if world.real_time_factor is None else f" (simulated {world.real_time_factor:.3f}x real time)"
+    print(f"world stopped at t={world.time_s:.2f}s{factor}", flush=True)
     sys.exit(code)

@@ -16,23 +16,28 @@ vehicle's "plant" link). Step k runs simulated time from k * T to (k + 1) * T, T
     ODOMETRY  (one per deck)   a UGV's deck it may touch, at k T: header system id = that UGV's,
                                pose and velocity in local NED (frame and child frame MAV_FRAME_LOCAL_NED),
                                yaw rate as yawspeed
-    COMMAND_INT MAV_CMD_USER_1 the step grant: x = k, y = T [us], param1 = charging power [W]
-                               (the helicopter is parked on a deck with its motor off)
-  vehicle -> world, at the end of step k (its ground truth at (k + 1) T)
+    COMMAND_INT MAV_CMD_USER_1 the grant: x = k, y = T [us], param2 = n, the steps to run (k .. k + n - 1),
+                               param1 = charging power [W] (the helicopter is parked on a deck with
+                               its motor off). n > 1 only while the vehicle shares nothing with the others
+                               (the world batches steps at a high speed-up: one exchange, n steps)
+  vehicle -> world, at the end of each step k of the grant (its ground truth at (k + 1) T)
     ODOMETRY                   pose, velocity (local NED), body rates
     EXTENDED_SYS_STATE         landed_state ON_GROUND (touching the ground or a deck) / IN_AIR: on a change
     HIL_ACTUATOR_CONTROLS      the outputs it held (flags: MAV_MODE_FLAG_SAFETY_ARMED): when arming or the
                                motor's state changes, and once a simulated second
     BATTERY_STATUS             volts, amps, remaining %, current_consumed = mAh used from full: at step 0
                                and once a simulated second
-    COMMAND_ACK MAV_CMD_USER_1 the step is done: result_param2 = k
+  and after the grant's last step
+    COMMAND_ACK MAV_CMD_USER_1 the steps are done: result_param2 = the last k
 
 A vehicle between two steps extrapolates the decks over the step (constant speed and yaw rate).
 Positions are float32 on the wire: well under a millimetre within kilometres of home.
 """
 import math
 import socket
+import struct
 import time
+from collections import deque
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -79,10 +84,35 @@ def yaw_of(quat) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-def odometry(pack, pose: Pose):
-    """An ODOMETRY frame of a pose."""
-    return pack(mavlink.MAVLink_odometry_message, pose.time_us, LOCAL_NED, LOCAL_NED, *pose.pos, list(pose.quat),
-                *pose.vel, *pose.rates, NO_COVARIANCE, NO_COVARIANCE, 0, mavlink.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+class OdometryFramer:
+    """ODOMETRY frames of poses from one encoder: the pose packed into the head of the payload, the
+    constant rest (covariances unknown, frames, estimator type) packed once. Every step sends one."""
+
+    HEAD = struct.Struct("<Q13f")       # time_usec, x, y, z, q[4], vx, vy, vz, rollspeed, pitchspeed, yawspeed
+
+    def __init__(self, encoder):
+        self.frame = encoder.payload_framer(mavlink.MAVLink_odometry_message)
+        whole = mavlink.MAVLink_odometry_message(0, LOCAL_NED, LOCAL_NED, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
+                                                 NO_COVARIANCE, NO_COVARIANCE, 0, mavlink.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+        payload = struct.pack("<Q13f42f4Bb", *whole_wire(whole))
+        self.tail = payload[self.HEAD.size:]
+        self.head = self.HEAD.pack
+
+    def __call__(self, pose: Pose) -> bytes:
+        return self.frame(self.head(pose.time_us, *pose.pos, *pose.quat, *pose.vel, *pose.rates) + self.tail)
+
+    def of_truth(self, time_us, t) -> bytes:
+        """Of a plant's truth (plant_abi.h COOP_T_* values: pos, vel, quat, rates)."""
+        return self.frame(self.head(time_us, t[0], t[1], t[2], t[6], t[7], t[8], t[9], t[3], t[4], t[5],
+                                    t[10], t[11], t[12]) + self.tail)
+
+
+def whole_wire(msg):
+    """An ODOMETRY message's field values in wire order (arrays flattened)."""
+    m = msg
+    return (m.time_usec, m.x, m.y, m.z, *m.q, m.vx, m.vy, m.vz, m.rollspeed, m.pitchspeed, m.yawspeed,
+            *m.pose_covariance, *m.velocity_covariance, m.frame_id, m.child_frame_id, m.reset_counter,
+            m.estimator_type, m.quality)
 
 
 def pose_of(msg) -> Pose:
@@ -145,6 +175,8 @@ class CosimSlot:
         self.link.tap = self._tap
         self.truth = TruthState(pos_ned_m=list(spec.spawn_ned_m))
         self.pose = None                # the last reported Pose
+        self.reports = deque()          # (time_us, Pose, other state) of steps the world has not reached yet
+        self._extras = {}
         self.capacity_mah = battery_capacity_ah(spec.kind) * 1000.0
         self.controls = [0.0] * 16
         self.on_ground = True
@@ -153,7 +185,7 @@ class CosimSlot:
         self.asked_at_wall = 0.0
         self.gone = False
         self.deck_frame = b""           # its ODOMETRY as a deck, for the helicopters (UGVs only)
-        self._deck_encoder = None
+        self._deck_framer = None
 
     def _tap(self, direction, data):
         if self.world.tap:
@@ -165,10 +197,10 @@ class CosimSlot:
     def stop_waiting(self):
         self.awaiting = False
 
-    def grant(self, index, step_us, decks: bytes, charge_w: float):
-        """Send step `index`: the decks it may touch, then the grant."""
+    def grant(self, index, step_us, decks: bytes, charge_w: float, steps=1):
+        """Send steps index .. index + steps - 1: the decks it may touch, then the grant."""
         frame = self.link.encoder.pack(mavlink.MAVLink_command_int_message, self.sysid, 1, 0, COSIM_STEP, 0, 0,
-                                       charge_w, 0.0, 0.0, 0.0, index, step_us, 0.0)
+                                       charge_w, float(steps), 0.0, 0.0, index, step_us, 0.0)
         if self.link.send(decks + frame):
             self.awaiting = True
             self.asked_at_wall = time.monotonic()
@@ -176,38 +208,59 @@ class CosimSlot:
             self._lost("send failed")
 
     def read(self):
+        """A report: each step's state is queued until the world reaches that step (apply())."""
         msgs = self.link.receive()
         if msgs is None:
             self._lost("closed the link")
             return
-        t = self.truth
+        extras = self._extras
         for msg in msgs:
             msg_id = msg.get_msgId()
             if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY:
-                pose = self.pose = pose_of(msg)
-                t.pos_ned_m, t.vel_ned_m_s, t.quat_wxyz = list(pose.pos), list(pose.vel), list(pose.quat)
-                t.omega_body_rad_s = list(pose.rates)
-            elif msg_id == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
-                t.battery_voltage_v = msg.voltages[0] / 1000.0
-                t.battery_current_a = msg.current_battery / 100.0
-                t.battery_remaining = max(0.0, 1.0 - msg.current_consumed / self.capacity_mah)
-            elif msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-                self.on_ground = t.on_ground = msg.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
-            elif msg_id == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-                self.controls = msg.controls
+                self.reports.append((msg.time_usec, pose_of(msg), extras))
+                extras = self._extras = {}
             elif msg_id == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
                 self.awaiting = False
-            elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT and not self.ready:
-                self.ready = True
-                self.world.log(f"[world] {self.label}: autopilot connected (hosted plant)")
-        if self.kind == "rover" and self.pose is not None:
-            self.deck_frame = odometry(self.deck_encoder(), self.pose)
+            elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                if not self.ready:
+                    self.ready = True
+                    self.world.log(f"[world] {self.label}: autopilot connected (hosted plant)")
+            else:
+                extras[msg_id] = msg
 
-    def deck_encoder(self):
-        """An encoder with this UGV's system id: its deck goes to the helicopters under its name."""
-        if self._deck_encoder is None:
-            self._deck_encoder = Encoder(self.sysid, 1, (mavlink.MAVLink_odometry_message,))
-        return self._deck_encoder.pack
+    def apply(self, time_us):
+        """The reported state of the step that ends at time_us (and of any before it)."""
+        t = self.truth
+        reports = self.reports
+        while reports and reports[0][0] <= time_us:
+            _, pose, extras = reports.popleft()
+            self.pose = pose
+            t.pos_ned_m, t.vel_ned_m_s, t.quat_wxyz = list(pose.pos), list(pose.vel), list(pose.quat)
+            t.omega_body_rad_s = list(pose.rates)
+            if extras:
+                self._apply_extras(extras)
+            if self.kind == "rover":
+                self.deck_frame = self.deck_framer()(pose)
+
+    def _apply_extras(self, extras):
+        t = self.truth
+        battery = extras.get(mavlink.MAVLINK_MSG_ID_BATTERY_STATUS)
+        if battery is not None:
+            t.battery_voltage_v = battery.voltages[0] / 1000.0
+            t.battery_current_a = battery.current_battery / 100.0
+            t.battery_remaining = max(0.0, 1.0 - battery.current_consumed / self.capacity_mah)
+        state = extras.get(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+        if state is not None:
+            self.on_ground = t.on_ground = state.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+        controls = extras.get(mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+        if controls is not None:
+            self.controls = controls.controls
+
+    def deck_framer(self):
+        """ODOMETRY with this UGV's system id: its deck goes to the helicopters under its name."""
+        if self._deck_framer is None:
+            self._deck_framer = OdometryFramer(Encoder(self.sysid, 1, (mavlink.MAVLink_odometry_message,)))
+        return self._deck_framer
 
     def _lost(self, why):
         if not self.gone:

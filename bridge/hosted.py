@@ -4,11 +4,12 @@ end of the co-simulation link to the world (bridge/cosim.py).
 
 This is the narrow interface the autopilot knows a hosted plant by:
   fileno()                     the world's link, readable when a step is granted
-  receive()                    the steps granted since the last call: [Step], or None once the world is gone
+  receive()                    the grants since the last call: [Grant], or None once the world is gone
   abi                          the address of the coop_plant (plant_abi.h) its compiled loop calls
   rate_hz, period_us, period_s the control cycle: 400 Hz for a helicopter, 50 Hz for a rover
   events(now_us)               (HIL_GPS, LANDING_TARGET, BATTERY_STATUS) messages that became due, or None
-  finish(step, controls, armed)  report the step's end to the world
+  step_done(grant, cycle, controls, armed)  a co-simulation step of the grant ended at this cycle
+  finish(grant)                the grant's steps are done: the report goes to the world
   truth_geodetic(), truth_ned()  for the autopilot's debugging estimator (SITL_EST_TRUTH)
 The entry point of the vehicle's process composes it (firmware_sim/__main__.py, `--plant hosted`).
 """
@@ -47,11 +48,14 @@ _vehicle_abi = clib.declare("coop_vehicle_abi", None, ctypes.POINTER(CoopVehicle
 
 
 @dataclass
-class Step:
-    """A granted co-simulation step: control cycles [first_cycle, first_cycle + cycles)."""
+class Grant:
+    """Granted co-simulation steps index .. index + steps - 1: control cycles [first_cycle, first_cycle
+    + cycles), a step every step_cycles."""
     index: int
     first_cycle: int
     cycles: int
+    steps: int = 1
+    step_cycles: int = 1
 
 
 class HostedPlant:
@@ -77,10 +81,12 @@ class HostedPlant:
             self.placed = True
         self.decks = []                  # deck rows arriving for the next step (plantlib.h COOP_DECK_*)
         self.step_decks = []             # those of the step running
+        self.report = []                 # frames of the grant's steps done so far
         self.step_us = None
         self.capacity_mah = vehicles.battery_capacity_ah(kind) * 1000.0
         self.reported_landed = self.reported_motor = None      # what the world was last told
         self.packers = self.link.encoder
+        self.odometry = cosim.OdometryFramer(self.link.encoder)
         # The plant behind plant_abi.h: the vehicle (plant + IMU) and its function table.
         self._vehicle = CoopVehicle(KIND_CODE[kind], ctypes.cast(self.plant.c_plant(), ctypes.c_void_p),
                                     ctypes.cast(self.sensors.c_imu(), ctypes.c_void_p))
@@ -103,7 +109,7 @@ class HostedPlant:
             if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_ODOMETRY:
                 self.decks.append(self._deck_row(msg))
             elif msg.command == cosim.COSIM_STEP:
-                steps.append(self._start_step(msg))
+                steps.append(self._start(msg))
         return steps
 
     @staticmethod
@@ -114,8 +120,8 @@ class HostedPlant:
         speed = vn * math.cos(yaw) + ve * math.sin(yaw)
         return vehicles.deck_row(msg.x, msg.y, yaw, speed, msg.yawspeed)
 
-    def _start_step(self, grant):
-        index, step_us = grant.x, grant.y
+    def _start(self, grant):
+        index, step_us, steps = grant.x, grant.y, max(1, int(grant.param2))
         if step_us % self.period_us:
             raise ValueError(f"co-simulation step {step_us} us is not a whole number of {self.period_us} us cycles")
         self.step_us = step_us
@@ -129,14 +135,17 @@ class HostedPlant:
             plant.battery_recharge(grant.param1, step_us * 1e-6)
         self.step_decks, self.decks = self.decks, []
         cycles = step_us // self.period_us
-        return Step(index, index * cycles, cycles)
+        self.report = []
+        return Grant(index, index * cycles, steps * cycles, steps, cycles)
 
-    def finish(self, step: Step, controls, armed: bool):
-        """The step's end: its ground truth, what changed of the rest, and 'done' (bridge/cosim.py)."""
+    def step_done(self, grant: Grant, cycle: int, controls, armed: bool):
+        """A step of the grant ended with this cycle: its ground truth and what changed of the rest
+        join the report (bridge/cosim.py)."""
         t = self.plant.truth_array().tolist()
-        time_us = (step.index + 1) * self.step_us
+        index = grant.index + (cycle - grant.first_cycle) // grant.step_cycles - 1
+        time_us = (index + 1) * self.step_us
         pack = self.packers.pack
-        batch = cosim.odometry(pack, cosim.Pose(time_us, t[0:3], t[3:6], t[6:10], t[10:13]))
+        batch = b""
         once_a_second = time_us % 1_000_000 == 0
         landed = mavlink.MAV_LANDED_STATE_ON_GROUND if t[19] else mavlink.MAV_LANDED_STATE_IN_AIR
         if landed != self.reported_landed:
@@ -147,15 +156,21 @@ class HostedPlant:
             self.reported_motor = motor
             flags = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
             batch += pack(mavlink.MAVLink_hil_actuator_controls_message, time_us, list(controls[:16]), flags, 0)
-        if once_a_second or step.index == 0:
+        if once_a_second or index == 0:
             cells = [65535] * 10
             cells[0] = min(int(t[17] * 1000), 65534)
             used_mah = max(0, int(round((1.0 - t[16]) * self.capacity_mah)))
             batch += pack(mavlink.MAVLink_battery_status_message, 0, mavlink.MAV_BATTERY_FUNCTION_ALL,
                           mavlink.MAV_BATTERY_TYPE_LIPO, 2500, cells, int(t[18] * 100), used_mah, -1,
                           int(round(t[16] * 100)), 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0)
-        self.link.send(batch + pack(mavlink.MAVLink_command_ack_message, cosim.COSIM_STEP,
-                                    mavlink.MAV_RESULT_ACCEPTED, 0, step.index, 0, 0))
+        self.report.append(batch + self.odometry.of_truth(time_us, t))
+
+    def finish(self, grant: Grant):
+        """The grant's steps are done: the report, then 'done'."""
+        self.report.append(self.packers.pack(mavlink.MAVLink_command_ack_message, cosim.COSIM_STEP,
+                                             mavlink.MAV_RESULT_ACCEPTED, 0, grant.index + grant.steps - 1, 0, 0))
+        self.link.send(b"".join(self.report))
+        self.report = []
 
     # --- the vehicle's slower sensors ----------------------------------------------------------------------
     def events(self, now_us: int):
@@ -216,7 +231,7 @@ def from_args(args, kind, sysid, log=print):
     speed, direction, turbulence = args.wind.split(",")
     home = tuple(float(v) for v in args.home.split(","))
     sock = socket.socket(fileno=args.cosim_fd)
-    sock.setblocking(False)
+    sock.setblocking(True)           # reads only when poll says so; a report is never dropped half-sent
     return HostedPlant(kind, sysid, sock, index=args.index, world_seed=args.world_seed,
                        spawn_ned=(north, east, 0.0), spawn_yaw_rad=math.radians(yaw_deg),
                        noise=SensorNoise.preset(args.noise),

@@ -15,10 +15,12 @@ REPLY_TIMEOUT_S = 60.0
 
 
 class Launcher:
-    def __init__(self, cwd=None):
+    def __init__(self, cwd=None, stdout=None):
+        """stdout: where the autopilots print (default: this process's stdout)."""
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         self.server = subprocess.Popen([sys.executable, "-m", "firmware_sim.forkserver",
-                                        "--control-fd", str(theirs.fileno())], pass_fds=[theirs.fileno()], cwd=cwd)
+                                        "--control-fd", str(theirs.fileno())], pass_fds=[theirs.fileno()], cwd=cwd,
+                                       stdout=stdout)
         theirs.close()
         self.control = ours
         self.exits = {}                 # pid -> exit code of the children that ended

@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavwire import AUTOPILOT_TO_PLANT, PLANT_TO_AUTOPILOT, Decoder, Encoder
 
-from . import sensor_messages
+from . import cosim, sensor_messages
 
 # HIL_SENSOR.fields_updated: accel, gyro, mag, abs pressure, pressure alt, temperature.
 HIL_SENSOR_FIELDS = 0x1FFF
@@ -55,7 +55,7 @@ class SimulatorLinkSlot:
         self.replies = 0
         self.withheld = False       # free-running plant without usable data: no HIL_SENSOR meanwhile
         self.truth_period_steps = self._truth_period(0.0)     # HIL_STATE_QUATERNION every this many steps
-        self._deck_encoder = None
+        self._deck_framer = None
 
     @property
     def truth(self):
@@ -155,11 +155,11 @@ class SimulatorLinkSlot:
     def stop_waiting(self):
         self.awaiting_reply = False
 
-    def deck_encoder(self):
-        """An encoder with this vehicle's system id (its deck goes to hosted helicopters under it)."""
-        if self._deck_encoder is None:
-            self._deck_encoder = Encoder(self.spec.sysid, 1, (mavlink.MAVLink_odometry_message,))
-        return self._deck_encoder.pack
+    def deck_framer(self):
+        """ODOMETRY with this vehicle's system id (its deck goes to hosted helicopters under it)."""
+        if self._deck_framer is None:
+            self._deck_framer = cosim.OdometryFramer(Encoder(self.spec.sysid, 1, (mavlink.MAVLink_odometry_message,)))
+        return self._deck_framer
 
     def due(self, step_count) -> bool:
         return self.conn is not None and step_count % self.period_steps == 0 and self._plant_data_usable()

@@ -34,6 +34,13 @@ PHYSICS_RATE_HZ = 400          # the world's fastest base step; each plant steps
 REPLY_TIMEOUT_S = 5.0   # wall time an autopilot may take to answer before it leaves lockstep
 DECK_RANGE_M = 50.0     # a helicopter is told of the decks within this distance
 DOCKED_HEIGHT_M = 0.3   # a helicopter this close to a deck's top, on it, with its motor off, charges
+# Hosted vehicles that share nothing (no helicopter near a deck) are granted up to BATCH_MAX
+# co-simulation steps at once, as many as BATCH_WALL_S of wall time holds at the speed-up: one
+# exchange for several steps. Each still reports its state at every step; nothing but the
+# exchange's cost changes (each vehicle runs the same cycles on the same inputs either way).
+BATCH_MAX = 10
+BATCH_WALL_S = 0.02
+BATCH_MARGIN_M = 10.0   # how far vehicles may close in during a batch (beyond DECK_RANGE_M)
 
 
 @dataclass
@@ -65,6 +72,8 @@ class World:
         self.observers = []               # callables(world) after each world step
         self.tap = None                   # callable(vehicle_index, "in" | "out", raw bytes): plant-link copy
         self.vehicle_ends = {}            # index -> the vehicle's end of a hosted vehicle's link
+        self.real_time_factor = None      # simulated per wall second over the last run()
+        self._reports_until_s = None      # while awaiting hosted reports: the time they run up to
         wind = wind or WindSpec()
         simulated = [s for s in specs if not s.hosted]
         plants = {i: spec.plant or vehicles.make_plant(spec.kind, vehicles.vehicle_seed(seed, i), wind)
@@ -104,6 +113,12 @@ class World:
             if isinstance(slot.plant, HeliPlant):
                 slot.plant.set_decks(self._deck_rows(exclude=slot.index, near=spec.spawn_ned_m))
             slot.plant.reset(spec.spawn_ned_m, spec.spawn_yaw_rad)
+
+    @property
+    def tap_time_s(self):
+        """The simulated time a recorded plant-link packet is stamped with: now, or for a hosted
+        vehicle's report, the end of the steps it reports."""
+        return self.time_s if self._reports_until_s is None else self._reports_until_s
 
     # --- what vehicles share --------------------------------------------------------------------
     def _deck_rows(self, exclude=None, near=None):
@@ -201,7 +216,7 @@ class World:
                              "leaving it out of lockstep until it answers")
                     s.stop_waiting()
 
-    def _grant_hosted(self):
+    def _grant_hosted(self, steps=1):
         """The start of a co-simulation step: each hosted vehicle gets the decks near it and the grant."""
         index = self.step_count // self.cosim_steps
         deck_frames = {}
@@ -215,16 +230,35 @@ class World:
                                  if other.spec.kind == "rover" and self._near(other, slot))
                 if self._docked(slot.truth, slot.controls[4], slot.on_ground):
                     charge = CHARGER_POWER_W
-            slot.grant(index, self.cosim_step_us, decks, charge)
+            slot.grant(index, self.cosim_step_us, decks, charge, steps)
+
+    def _batch(self, max_steps):
+        """How many co-simulation steps to grant at once (see BATCH_MAX)."""
+        if math.isinf(self.speedup):
+            steps = BATCH_MAX
+        else:
+            steps = min(BATCH_MAX, max(1, int(self.speedup * BATCH_WALL_S / (self.cosim_step_us * 1e-6))))
+        if max_steps is not None:
+            steps = max(1, min(steps, max_steps))
+        if steps > 1 and self._sharing():
+            steps = 1
+        return steps
+
+    def _sharing(self) -> bool:
+        """Whether a helicopter is near enough a deck to touch it or see it within a batch."""
+        helis = [s.truth.pos_ned_m for s in self.slots if s.spec.kind == "heli"]
+        rovers = [s.truth.pos_ned_m for s in self.slots if s.spec.kind == "rover"]
+        reach = DECK_RANGE_M + BATCH_MARGIN_M
+        return any(math.hypot(h[0] - r[0], h[1] - r[1]) < reach for h in helis for r in rovers)
 
     def _deck_frame(self, rover, cache):
         """A UGV's deck as ODOMETRY under its system id (encoded once a step)."""
         frame = cache.get(rover.index)
         if frame is None:
             if rover.hosted:
-                frame = rover.deck_frame or cosim.odometry(rover.deck_encoder(), self._spawn_pose(rover))
+                frame = rover.deck_frame or rover.deck_framer()(self._spawn_pose(rover))
             else:
-                frame = cosim.odometry(rover.deck_encoder(), self._pose_of_plant(rover))
+                frame = rover.deck_framer()(self._pose_of_plant(rover))
             cache[rover.index] = frame
         return frame
 
@@ -242,8 +276,12 @@ class World:
         a, b = rover.truth.pos_ned_m, heli.truth.pos_ned_m
         return math.hypot(a[0] - b[0], a[1] - b[1]) < DECK_RANGE_M
 
-    def step(self):
-        """Advance the world by one step, in lockstep with every autopilot."""
+    def step(self, max_steps=None):
+        """Advance the world in lockstep with every autopilot: one world step, or with hosted
+        vehicles only, one batch of co-simulation steps (at most max_steps)."""
+        if not self.simulated:
+            self._step_hosted(max_steps)
+            return
         if self.step_count % self.poll_every_steps == 0:
             self._poll(0)         # accept connections and notice hang-ups at least every 40 ms
         if self.hosted and self.step_count % self.cosim_steps == 0:
@@ -262,8 +300,28 @@ class World:
         self.time_s = self.step_count * self.dt
         if self.hosted and self.step_count % self.cosim_steps == 0:
             self._await([s for s in self.hosted if s.waiting()])
+            for slot in self.hosted:
+                slot.apply(self.step_count // self.cosim_steps * self.cosim_step_us)
         for observer in self.observers:
             observer(self)
+
+    def _step_hosted(self, max_steps):
+        """Every vehicle hosted: grant a batch of steps, wait for the reports, then go through the
+        steps one by one (each vehicle's reported state of it, the observers)."""
+        self._poll(0)
+        steps = self._batch(max_steps)
+        self._grant_hosted(steps)
+        self._reports_until_s = (self.step_count + steps) * self.dt
+        self._await([s for s in self.hosted if s.waiting()])
+        self._reports_until_s = None
+        for _ in range(steps):
+            self.step_count += 1
+            self.time_s = self.step_count * self.dt
+            time_us = self.step_count * self.cosim_step_us
+            for slot in self.hosted:
+                slot.apply(time_us)
+            for observer in self.observers:
+                observer(self)
 
     def _step_plant(self, slot):
         plant = slot.plant
@@ -281,9 +339,12 @@ class World:
         pace_wall, pace_sim = wall_start, sim_start
         next_progress = sim_start + (progress_every_s or math.inf)
         while not should_stop():
-            if duration_s is not None and self.time_s - sim_start >= duration_s - 1e-9:
-                break
-            self.step()
+            left = None
+            if duration_s is not None:
+                left = round((duration_s - (self.time_s - sim_start)) / self.dt)
+                if left <= 0:
+                    break
+            self.step(left)
             if math.isfinite(self.speedup):
                 ahead = (self.time_s - pace_sim) / self.speedup - (time.monotonic() - pace_wall)
                 if ahead > 0.002:
@@ -296,6 +357,8 @@ class World:
                 next_progress += progress_every_s
                 rtf = (self.time_s - sim_start) / max(time.monotonic() - wall_start, 1e-9)
                 self.log(f"[world] t={self.time_s:7.1f}s  real-time factor {rtf:5.1f}x")
+        self.real_time_factor = (self.time_s - sim_start) / max(time.monotonic() - wall_start, 1e-9)
+        return self.real_time_factor
 
     def close(self):
         for slot in self.slots:

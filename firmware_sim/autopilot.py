@@ -29,6 +29,7 @@ from .streams import Telemetry
 
 C = mavlink
 STATUSTEXT_CHUNK = 50
+LISTENED_RECHECK_S = 0.05
 BATTERY_FAULT_REMAINING = 0.12     # what an injected "wrong" battery monitor reports
 
 
@@ -88,11 +89,14 @@ class Autopilot:
         self.landing_fixes = deque()     # (sim time, target NED) of the last LANDING_TARGETs
         self.statustext_id = 0
         self.steps = 0
+        self._listened, self._listened_at = False, -1.0
+        self.recording = False           # a recorder's tap is attached (it listens to everything)
         self.plant = plant
         self.cycles = HostedCycles(self, plant) if getattr(plant, "hosted", False) else SimulatorCycles(self, plant)
 
     def attach_tap(self, tap):
         """Give every link a copy function for recording: tap(link_name, direction, raw_bytes)."""
+        self.recording = True
         for link in (*self.links, self.tcp):
             link.tap = tap
         if not getattr(self.plant, "hosted", False):      # a hosted plant's link is recorded by the world
@@ -108,7 +112,21 @@ class Autopilot:
         return heli_commands(self, service)
 
     # --- events used by the services ------------------------------------------------------------------
+    def listened(self) -> bool:
+        """Whether a client has spoken lately on any link, or a recorder is attached: else only the
+        HEARTBEAT is sent (links.py). Looked at again every LISTENED_RECHECK_S of wall time (the
+        streams ask every cycle)."""
+        now = time.monotonic()
+        if now - self._listened_at > LISTENED_RECHECK_S:
+            self._listened_at = now
+            self._listened = (self.recording or self.tcp.listened()
+                              or any(link.listened(now) for link in self.links))
+        return self._listened
+
     def broadcast(self, msg):
+        """To every link; while nobody listens, the HEARTBEAT only (so clients find the vehicle)."""
+        if not self.listened() and msg.get_msgId() != C.MAVLINK_MSG_ID_HEARTBEAT:
+            return
         data = self.framer.frame(msg)
         for link in self.links:
             link.broadcast_bytes(data)

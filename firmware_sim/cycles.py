@@ -106,8 +106,11 @@ class HostedCycles:
                                        period_us=plant.period_us, period_s=plant.period_s)
         self.compiled_ref = ctypes.byref(self.compiled)
         self.heli_gains = None           # the gain array the compiled loop points at
+        ctl = ap.controller
         if self.heli:
-            self.compiled.heli_s = ap.controller.inner_ptr
+            self.compiled.heli_s = ctl.inner_ptr
+        else:
+            self.compiled.rover_s, self.compiled.rover_g, self.compiled.rover_sp = ctl.s_ptr, ctl.g_ptr, ctl.sp_ptr
         self.fd = plant.fileno()
         ap.watch(self.fd, self.on_readable)
 
@@ -129,31 +132,35 @@ class HostedCycles:
         for step in steps:
             self.run(step)
 
-    def run(self, step):
-        """Every control cycle of one granted step; the step's end goes back to the world."""
+    def run(self, grant):
+        """Every control cycle of a grant (one co-simulation step or several); each step's end, and
+        then the grant's, go back to the world."""
         ap, plant = self.ap, self.plant
         started = time.perf_counter()
-        cycle, end = step.first_cycle, step.first_cycle + step.cycles
-        period_us = plant.period_us
+        cycle, end = grant.first_cycle, grant.first_cycle + grant.cycles
+        period_us, step_cycles = plant.period_us, grant.step_cycles
         while cycle < end:
             now_us = cycle * period_us
             dt = ap.cycle_start(now_us)
             self._slow_sensors(now_us)
+            step_left = step_cycles - (cycle - grant.first_cycle) % step_cycles
             if self.block_left:
-                n, active, begun = min(self.block_left, end - cycle), self.block_active, False
+                n, active, begun = min(self.block_left, step_left), self.block_active, False
                 self.block_left -= n
             else:
                 n, active = self._outer_layer(dt)
                 begun = active
-                if n > end - cycle:
-                    self.block_left, n = n - (end - cycle), end - cycle
+                if n > step_left:
+                    self.block_left, n = n - step_left, step_left
                     self.block_active = active
             self._run_compiled(now_us, n, active, begun)
             ap.last_sensor_t = (now_us + (n - 1) * period_us) * 1e-6
             ap.telemetry.tick()
             cycle += n
-        plant.finish(step, self.controls, ap.state.armed)
-        ap.account_load(time.perf_counter() - started, step.cycles * plant.period_s)
+            if n == step_left:
+                plant.step_done(grant, cycle, self.controls, ap.state.armed)
+        plant.finish(grant)
+        ap.account_load(time.perf_counter() - started, grant.cycles * plant.period_s)
 
     def _slow_sensors(self, now_us):
         """GPS, landing camera, battery: what became due now, then the estimator's GPS part."""
@@ -182,27 +189,27 @@ class HostedCycles:
 
     def _outer_layer(self, dt):
         """The cycle's Python part: checks, navigator, controller. Returns (cycles until the outer
-        layer runs again, whether the helicopter's inner loops run)."""
+        layer runs again, whether the compiled loop runs the vehicle's loops: the helicopter's inner
+        loops, the rover's loops (its navigator runs every cycle))."""
         ap = self.ap
         ap.vehicle_checks()
         ap.navigate()
-        controls = self.controls
-        if self.heli:
-            ctl = ap.controller
-            if not ctl.start_cycle(ap.setpoint, ap.est, dt):
-                controls[0] = controls[1] = controls[2] = controls[3] = controls[4] = 0.0
-                self.compiled_controls[:5] = 0.0
-                return ctl.outer_div, False
-            return ctl.inner_cycles_left(), True
-        out = ap.controller.update(ap.setpoint, ap.est, dt)
-        controls[0:4] = out[0:4]
-        self.compiled_controls[0:4] = controls[0:4]
-        ap.controls_changed(controls)
-        return 1, False
+        ctl = ap.controller
+        if not self.heli:
+            ctl.set_setpoint(ap.setpoint)
+            self.compiled.first_dt = dt
+            return 1, True
+        if not ctl.start_cycle(ap.setpoint, ap.est, dt):
+            controls = self.controls
+            controls[0] = controls[1] = controls[2] = controls[3] = controls[4] = 0.0
+            self.compiled_controls[:5] = 0.0
+            return ctl.outer_div, False
+        return ctl.inner_cycles_left(), True
 
     def _run_compiled(self, now_us, n, active, begun):
         ap = self.ap
-        if active:
+        heli = self.heli
+        if active and heli:
             ctl = ap.controller
             if ctl.gains is not self.heli_gains:          # reloaded parameters: a new gain array
                 self.heli_gains = ctl.gains
@@ -212,7 +219,8 @@ class HostedCycles:
         if active:
             self.controls[0:5] = self.compiled_controls[0:5].tolist()
             ap.controls_changed(self.controls)
-            ap.controller.inner_cycles_done(n - 1 if begun else n)
+            if heli:
+                ap.controller.inner_cycles_done(n - 1 if begun else n)
 
     def close(self):
         self.plant.close()

@@ -20,7 +20,7 @@ import signal
 import socket
 import sys
 
-PR_SET_PDEATHSIG = 1
+PR_SET_NAME, PR_SET_PDEATHSIG = 15, 1
 MAX_FDS = 8
 
 
@@ -32,6 +32,14 @@ def die_with_parent(sig=signal.SIGTERM):
         raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG)")
     if os.getppid() != parent:
         os.kill(os.getpid(), sig)
+
+
+def name_process(argv):
+    """What `ps -o comm` and top show for a child: autopilot-heli3 (its kind and system id)."""
+    def option(name, default):
+        return argv[argv.index(name) + 1] if name in argv[:-1] else default
+    name = f"autopilot-{option('--vehicle', 'rover')}{option('--sysid', '')}".encode()[:15]
+    ctypes.CDLL(None).prctl(PR_SET_NAME, ctypes.c_char_p(name), 0, 0, 0)
 
 
 def preload():
@@ -92,6 +100,7 @@ def run_child(entry, argv, fds):
         signal.signal(sig, signal.SIG_DFL)
     try:
         die_with_parent()
+        name_process(argv)
         for fd in fds:
             os.set_inheritable(fd, False)
         entry.main(argv)

@@ -14,8 +14,12 @@ lib = ctypes.CDLL(_kernels.__file__)
 _double_p = ctypes.POINTER(ctypes.c_double)
 
 
-def _layout(name: str) -> int:
+def layout(name: str) -> int:
+    """A constant of kernels.h by its name (EST_POS, S_OUT, RG_MASS, ...)."""
     return ctypes.c_int.in_dll(lib, f"coop_layout_{name}").value
+
+
+_layout = layout
 
 
 (EST_Q, EST_BIAS, EST_EULER, EST_OMEGA, EST_POS, EST_VEL, EST_COV, EST_ACCEL_NED, EST_KIN_ACCEL, EST_T,
@@ -42,6 +46,8 @@ def _layout(name: str) -> int:
     "G_REF_W2", "G_REF_2ZW", "G_DTERM", "G_I_LEAK", "G_I_FREEZE", "G_COL_ZERO", "G_YAW_TRIM", "G_COL2YAW",
     "G_COL_LAND_MIN", "G_RATE_PID", "G_DTERM_CUTOFF_HZ", "G_RUNUP_TIME", "G_RSC_SETPOINT", "G_N"))
 SENSE_N, TRUTH_N = _layout("COOP_SENSE_N"), _layout("COOP_TRUTH_N")
+R_N, RG_N, RSP_N, R_CROSS_TRACK, R_ALONG_TRACK = (_layout(n) for n in ("R_N", "RG_N", "RSP_N", "R_CROSS_TRACK",
+                                                                      "R_ALONG_TRACK"))
 
 
 def pointer(array: np.ndarray):
@@ -66,13 +72,14 @@ est_history_refresh = _declare("coop_est_history_refresh", None, _p, _p)
 mag_yaw = _declare("coop_mag_yaw", _i, _d, _d, _d, _d, _d, _p)
 heli_begin_cycle = _declare("coop_heli_begin_cycle", _d, _p, _p, _d)
 heli_inner = _declare("coop_heli_inner", None, _p, _p, _p, _d)
+rover_control = _declare("coop_rover_control", None, _p, _p, _p, _p, _d, _p)
 
 
 class Cycles(ctypes.Structure):
     """kernels.h's coop_cycles: what one autopilot's compiled loop works on."""
     _fields_ = [("plant", ctypes.c_void_p), ("est", _p), ("hist", _p), ("est_params", _p), ("heli_s", _p),
-                ("heli_g", _p), ("controls", _p), ("sample", _p), ("truth_origin", _p),
-                ("period_us", ctypes.c_int64), ("period_s", _d)]
+                ("heli_g", _p), ("rover_s", _p), ("rover_g", _p), ("rover_sp", _p), ("controls", _p), ("sample", _p),
+                ("truth_origin", _p), ("period_us", ctypes.c_int64), ("period_s", _d), ("first_dt", _d)]
 
 
 run_cycles = _declare("coop_run_cycles", None, ctypes.POINTER(Cycles), ctypes.c_int64, _i, _i, _i)

@@ -2,8 +2,17 @@
 (5760+10i). Each peer gets its own parser, so a malformed or truncated datagram from one client
 cannot corrupt another's stream. All links share one framer: a broadcast is packed once and the
 same bytes go to every peer (one sequence counter for the component, as a router would see it).
+
+Telemetry costs nothing while nobody listens: the autopilot builds its streams only once a client
+has spoken on some link (QGroundControl, MAVProxy, MAVSDK and our planner heartbeat back as soon as
+they hear the vehicle) or a recorder is attached; until then it sends its HEARTBEAT alone, to the
+ports clients listen on (14550, 14540+i), so they can find it. Once streams flow they go to the
+default remote and to every peer heard from, as PX4 does.
 """
 import socket
+import time
+
+PEER_SILENCE_S = 10.0        # a UDP link whose peers are all this silent (wall clock) has no listener
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -54,6 +63,7 @@ class UdpLink:
         self.default = Peer(self, default_remote)
         self.tap = None             # callable(link_name, "in" | "out", raw bytes): the recorder's copy
         self.peers = {default_remote: self.default}
+        self.heard = {}             # address -> wall time the peer last sent us something
         self.bad_frames = 0
 
     def fileno(self):
@@ -66,6 +76,11 @@ class UdpLink:
             self.sock.sendto(data, peer.address)
         except OSError:
             pass      # nobody listening yet; UDP telemetry is fire-and-forget
+
+    def listened(self, now_wall) -> bool:
+        """Whether a peer has been heard within PEER_SILENCE_S."""
+        heard = self.heard
+        return bool(heard) and now_wall - max(heard.values()) < PEER_SILENCE_S
 
     def broadcast_bytes(self, data):
         for peer in self.peers.values():
@@ -85,6 +100,7 @@ class UdpLink:
                 if len(self.peers) >= 16:
                     continue       # refuse to track unbounded peers
                 peer = self.peers[addr] = Peer(self, addr)
+            self.heard[addr] = time.monotonic()
             if self.tap:
                 self.tap(self.name, "in", data)
             for msg in _parse(peer, data, self):
@@ -111,6 +127,9 @@ class TcpServerLink:
             peer.address.sendall(data)
         except OSError:
             self._drop(peer.address)
+
+    def listened(self, now_wall=None) -> bool:
+        return bool(self.clients)
 
     def broadcast_bytes(self, data):
         for peer in list(self.clients.values()):

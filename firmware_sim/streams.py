@@ -104,9 +104,12 @@ class Telemetry:
         if now + 1e-9 < self.next_any_due:
             return                      # (the wall-clock heartbeat floor is the main loop's housekeeping)
         wall = time.monotonic()
+        listened = self.ap.listened()   # nobody listening: only the HEARTBEAT that lets clients find us
         for mid, interval in self.intervals_s.items():
             if now + 1e-9 >= self.next_due.get(mid, 0.0):
                 self.next_due[mid] = max(self.next_due.get(mid, 0.0) + interval, now)
+                if not listened and mid != C.MAVLINK_MSG_ID_HEARTBEAT:
+                    continue
                 if mid not in self.client_set and \
                         wall - self.last_sent_wall.get(mid, -math.inf) < 1.0 / MAX_WALL_RATE_HZ:
                     continue

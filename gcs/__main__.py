@@ -33,6 +33,8 @@ def main(argv=None):
     f.add_argument("--connect", help="use a running stack at this pymavlink URL instead of starting one")
     f.add_argument("--run-dir", help="where the report goes (default runs/<timestamp>)")
     f.add_argument("--no-record", action="store_true", help="do not record the run's telemetry")
+    f.add_argument("--plant-link", choices=["hosted", "mavlink"], default="hosted",
+                   help="the stack's plant link (bridge up --plant-link): hosted (default) or mavlink")
     f.add_argument("--timeout", type=float, default=1800, help="wall-clock limit [s]")
     r = sub.add_parser("replay", help="play a recording (tlog or MCAP) back onto a UDP port for QGC / MAVProxy",
                        description=replay.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -25,7 +25,7 @@ def main(args):
     stack = None
     if args.connect is None:
         stack = Stack(run_dir, mission.kinds_in_order(), args.speedup, args.seed, args.stack_gcs_port or args.gcs_port,
-                      args.instance_offset, record=not args.no_record)
+                      args.instance_offset, extra=("--plant-link", args.plant_link), record=not args.no_record)
         url = f"udpin:127.0.0.1:{args.gcs_port}"
     else:
         url = args.connect

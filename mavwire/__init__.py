@@ -139,6 +139,21 @@ class Encoder:
         pack(cls, *values) without looking the type up (the sequence number is shared)."""
         return self.packers[cls.id]
 
+    def payload_framer(self, cls):
+        """frame(payload): one message of type cls from its payload, packed by the caller in the
+        message's wire order (for a message whose fields are mostly constant, packed once)."""
+        extra, sysid, compid = bytes([cls.crc_extra]), self.sysid, self.compid
+        msgid_lo, msgid_hi = cls.id & 0xFFFF, cls.id >> 16
+        header_pack, crc_pack = HEADER.pack, _CRC.pack
+
+        def frame(payload):
+            payload = payload.rstrip(b"\0") or b"\0"                  # MAVLink 2 truncation
+            seq = self.seq
+            self.seq = (seq + 1) & 0xFF
+            header = header_pack(STX_V2, len(payload), 0, 0, seq, sysid, compid, msgid_lo, msgid_hi)
+            return header + payload + crc_pack(_crc16(extra, _crc16(payload, _crc16(header[1:], 0xFFFF))))
+        return frame
+
     def _make_packer(self, spec):
         pack_payload, to_wire = spec.unpacker.pack, spec.to_wire
         in_wire_order = spec.cls.fieldnames == spec.cls.ordered_fieldnames and not any(spec.cls.array_lengths)

@@ -3,8 +3,9 @@
   world.tap(vehicle_index, "in" | "out", raw bytes)  every plant-link read and write, world side
   world.observers: callable(world) after each physics step, here for ground truth at truth_rate_hz
 
-The world's "out" (sensors) is the vehicle's "in": records are filed in the vehicle's direction, as
-the autopilots' own taps are. Only world.time_s, world.step_count, world.dt and each
+The world's "out" (sensors, grants) is the vehicle's "in": records are filed in the vehicle's direction, as
+the autopilots' own taps are. Only world.time_s, world.tap_time_s (the simulated time a packet is stamped with), world.step_count,
+world.dt and each
 world.slots[i].truth (pos_ned_m, vel_ned_m_s, quat_wxyz, battery_remaining) are read.
 """
 from . import tap as tapwire
@@ -18,7 +19,7 @@ class WorldTap:
         """sysids[i]: the MAVLink system id of the world's vehicle i."""
         self.world = world
         self.sysids = list(sysids)
-        self.sender = tapwire.TapSender(address, 0, lambda: world.time_s)
+        self.sender = tapwire.TapSender(address, 0, lambda: world.tap_time_s)
         self.every = max(1, round(1.0 / (truth_rate_hz * world.dt))) if truth_rate_hz > 0 else 0
         world.tap = self.packet
         if self.every:

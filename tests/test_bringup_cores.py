@@ -1,5 +1,6 @@
-"""`bridge up --cpu`: at --speedup max the world and its autopilots take turns, so they share one
-core (bridge/cores.py); paced stacks and --cpu all are left to the kernel; a bad core is refused."""
+"""`bridge up --cpu`: at --speedup max a lone vehicle and the world take turns, so they share one
+core (bridge/cores.py); several vehicles, paced stacks and --cpu all are left to the kernel; a bad
+core is refused."""
 import os
 import re
 import subprocess
@@ -23,14 +24,20 @@ def children(pid):
         return [int(c) for c in f.read().split()]
 
 
-def test_max_speed_stack_shares_one_core(tmp_path):
-    stack = start_stack(tmp_path, vehicles=("rover", "heli"), speedup="max")
+def stack_processes(pid):
+    """bridge up, its fork server and the autopilots the server forked (the recorder aside)."""
+    server = next(c for c in children(pid) if "forkserver" in open(f"/proc/{c}/cmdline").read())
+    return [pid, server, *children(server)]
+
+
+def test_one_vehicle_at_max_speed_shares_one_core(tmp_path):
+    stack = start_stack(tmp_path, vehicles=("rover",), speedup="max")
     try:
-        autopilots = children(stack.proc.pid)
-        assert len(autopilots) == 2
+        processes = stack_processes(stack.proc.pid)
+        assert len(processes) == 3
         if len(os.sched_getaffinity(0)) > 1:
             core = int(re.search(r"on core (\d+)", stack.log()).group(1))
-            for pid in [stack.proc.pid] + autopilots:
+            for pid in processes:
                 assert allowed_cores(pid) == {core}
         else:
             assert "on core" not in stack.log()
@@ -38,13 +45,15 @@ def test_max_speed_stack_shares_one_core(tmp_path):
         stack.stop()
 
 
-def test_paced_and_all_are_left_to_the_kernel(tmp_path):
+def test_more_vehicles_paced_stacks_and_all_are_left_to_the_kernel(tmp_path):
+    # Several vehicles compute their steps at the same time: every core helps them.
     everywhere = os.sched_getaffinity(0)
-    for speedup, extra in (("4", ()), ("max", ("--cpu", "all"))):
-        stack = start_stack(tmp_path, speedup=speedup, extra=extra)
+    for vehicles, speedup, extra in ((("rover", "heli"), "max", ()), (("rover",), "4", ()),
+                                     (("rover",), "max", ("--cpu", "all"))):
+        stack = start_stack(tmp_path, vehicles=vehicles, speedup=speedup, extra=extra)
         try:
             assert "on core" not in stack.log()
-            for pid in [stack.proc.pid] + children(stack.proc.pid):
+            for pid in stack_processes(stack.proc.pid):
                 assert allowed_cores(pid) == everywhere
         finally:
             stack.stop()

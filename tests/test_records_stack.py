@@ -185,23 +185,29 @@ def test_tlogs_open_in_mavlogdump_and_match_the_mcap(live_run):
         count, text = mavlogdump_count(path)
         assert count == decoded[(sysid, link)] == sum(1 for _ in read_tlog(path)), \
             f"{link}: mavlogdump decoded {count}, the MCAP holds {decoded[(sysid, link)]}"
-        if link == "plant":
-            assert "HIL_SENSOR" in text and "HIL_ACTUATOR_CONTROLS" in text
+        if link == "plant":        # the co-simulation link of the vehicle's hosted plant (bridge/cosim.py)
+            assert "COMMAND_INT" in text and "ODOMETRY" in text and "COMMAND_ACK" in text
     topics = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values() if ch.schema_id}
     assert topics[f"/vehicle{sysid}/truth/location"] == "foxglove.LocationFix"
     assert topics[f"/vehicle{sysid}/truth/pose"] == "foxglove.PoseInFrame"
-    assert topics[f"/vehicle{sysid}/plant/in/HIL_SENSOR"] == "mavlink.common.HIL_SENSOR"
-    assert topics[f"/vehicle{sysid}/plant/out/HIL_ACTUATOR_CONTROLS"] == "mavlink.common.HIL_ACTUATOR_CONTROLS"
+    assert topics[f"/vehicle{sysid}/plant/in/COMMAND_INT"] == "mavlink.common.COMMAND_INT"
+    assert topics[f"/vehicle{sysid}/plant/out/ODOMETRY"] == "mavlink.common.ODOMETRY"
     manifest = json.load(open(os.path.join(d, "run.json")))
     assert manifest["complete"] and manifest["lost_tap_datagrams"] == 0 and manifest["bad_bytes"] == 0
 
 
 def test_sim_time_stamps_follow_the_plant_link(live_run):
-    """A recorded HIL_SENSOR is stamped with the simulated time it carries."""
+    """A recorded grant of co-simulation steps is stamped with the simulated time its first step
+    starts; a report of steps with the time they ran up to, and it holds every step's truth."""
     rec = open_recording(live_run["dir"])
-    sensors = list(rec.messages(link="plant", types="HIL_SENSOR", start_s=10, end_s=12))
-    assert len(sensors) == 101      # 50 Hz, both ends
-    assert all(abs(m.sim_time_s - m.msg.time_usec * 1e-6) < 1e-6 for m in sensors)
+    grants = list(rec.messages(link="plant", types="COMMAND_INT", start_s=10, end_s=12))
+    assert len(grants) >= 10
+    assert all(abs(m.sim_time_s - m.msg.x * m.msg.y * 1e-6) < 1e-6 for m in grants)
+    reports = [m for m in rec.messages(link="plant", types="ODOMETRY", start_s=10, end_s=12)
+               if m.msg.get_srcSystem() == live_run["sysid"]]
+    steps = sorted(m.msg.time_usec for m in reports)
+    assert len(steps) >= 90 and all(b - a == 20000 for a, b in zip(steps, steps[1:]))     # 50 Hz, every step
+    assert all(0 <= m.sim_time_s - m.msg.time_usec * 1e-6 < 0.2 + 1e-6 for m in reports)
     truth = list(rec.truth(start_s=10, end_s=12))
     assert len(truth) == 101 and truth[-1].t_s == pytest.approx(12.0)
 

@@ -96,6 +96,32 @@ double coop_heli_begin_cycle(double *s, double *g, double dt);
 /* The inner loops for one cycle on the estimate est; outputs into s[S_OUT..]. */
 void coop_heli_inner(double *s, const double *g, const double *est, double dt);
 
+/* ---- the rover's loops (firmware_sim/rover/control.py describes them) --------------------------- */
+enum {                      /* its state */
+    R_SPEED_INT, R_SPEED_PREV, R_SPEED_SAT,     /* speed PI: integral, last error (NaN: none), saturated */
+    R_YAW_INT, R_YAW_PREV, R_YAW_SAT,           /* yaw-rate PI */
+    R_SPEED_RAMP, R_YAW_RATE_RAMP,              /* slew-limited set-points */
+    R_HOLD_YAW, R_FINAL_HEADING,                /* NaN: none */
+    R_CROSS_TRACK, R_ALONG_TRACK,               /* diagnostics */
+    R_N
+};
+enum {                      /* its gains: the parameter table's values */
+    RG_SPEED_LIM, RG_ACCEL_LIM, RG_DECEL_LIM, RG_YAW_RATE_LIM_DEG, RG_YAW_ACCEL_LIM_DEG, RG_YAW_P,
+    RG_YAW_RATE_P, RG_YAW_RATE_I, RG_SPEED_P, RG_SPEED_I, RG_LOOKAHD_GAIN, RG_LOOKAHD_MIN, RG_LOOKAHD_MAX,
+    RG_TRANS_DRV_TRN_DEG, RG_WHEEL_TRACK, RG_MASS, RG_YAW_INERTIA, RG_WHEELBASE, RG_DRAG_MU,
+    RG_THR_A, RG_THR_B, RG_THR_C, RG_TOP_SPEED, RG_REVERSIBLE,
+    RG_N
+};
+enum { RSP_IDLE, RSP_HOLD, RSP_TRACK, RSP_VELOCITY, RSP_MANUAL };
+enum {                      /* a setpoint (firmware_sim/setpoint.py) as numbers; *_VALID 0: None */
+    RSP_KIND, RSP_TARGET_VALID, RSP_TARGET_N, RSP_TARGET_E, RSP_ORIGIN_VALID, RSP_ORIGIN_N, RSP_ORIGIN_E,
+    RSP_SPEED, RSP_STOP, RSP_NEXT_VALID, RSP_NEXT_N, RSP_NEXT_E, RSP_YAW_VALID, RSP_YAW,
+    RSP_VEL_VALID, RSP_VEL_N, RSP_VEL_E, RSP_THROTTLE, RSP_STEER,
+    RSP_N
+};
+/* One 50 Hz cycle of the rover's loops: the thruster outputs into out[0..3]. */
+void coop_rover_control(double *s, const double *g, const double *est, const double *sp, double dt, double *out);
+
 /* ---- the loop over a hosted plant --------------------------------------------------------------
  * What one autopilot's loop works on, set up once (firmware_sim/cycles.py keeps it current). */
 typedef struct coop_cycles {
@@ -103,18 +129,21 @@ typedef struct coop_cycles {
     double *est, *hist;
     const double *est_params;
     double *heli_s, *heli_g;        /* the helicopter's inner loops (NULL on a rover) */
+    double *rover_s;                /* the rover's loops, with their gains and setpoint (NULL on a helicopter) */
+    const double *rover_g, *rover_sp;
     double *controls;               /* 16: held outputs (rover, idle) or those the inner loops write */
     double *sample;                 /* COOP_SENSE_N: the last sensor sample */
     const double *truth_origin;     /* non-NULL: estimate = truth (SITL_EST_TRUTH), frame origin in its NED */
     int64_t period_us;
     double period_s;
+    double first_dt;                /* the rover's loops: the first cycle's length as the autopilot saw it */
 } coop_cycles;
 
 /* n sensor cycles, the first at first_us [us of simulated time]:
- *   [helicopter, heli_active: inner loops of cycle i] -> plant step(controls, period_s)
+ *   [active: the helicopter's inner loops / the rover's loops of cycle i] -> plant step(controls, period_s)
  *   -> sensors at the next cycle -> estimator (or the truth)
  * so it returns with the estimate of the cycle after the last one, where the Python outer layer
  * runs next. begun: the first cycle's coop_heli_begin_cycle has been done by the caller. */
-void coop_run_cycles(const coop_cycles *c, int64_t first_us, int n, int heli_active, int begun);
+void coop_run_cycles(const coop_cycles *c, int64_t first_us, int n, int active, int begun);
 
 #endif

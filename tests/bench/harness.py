@@ -1,4 +1,5 @@
-"""Runs a world in this process with autopilot processes beside it, headless and in lockstep."""
+"""Runs a world in this process with autopilot processes beside it (forked by the stack's own fork
+server, as `bridge up` starts them), headless and in lockstep, on either plant link."""
 import atexit
 import cProfile
 import io
@@ -16,6 +17,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from bridge import cores  # noqa: E402
+from bridge.cosim import yaw_of  # noqa: E402
+from bridge.launcher import Launcher  # noqa: E402
 from bridge.ports import ports_for  # noqa: E402
 from bridge.sensors import SensorNoise  # noqa: E402
 from bridge.world import VehicleSpec, World  # noqa: E402
@@ -24,33 +27,40 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 
 class Run:
-    """One headless run: world + one autopilot (rover or heli) with a preloaded, auto-started mission."""
+    """One headless run: world + one autopilot (rover or heli) with a preloaded, auto-started mission;
+    plant_link "hosted" (the plant in the autopilot's process) or "mavlink" (the PX4 simulator link)."""
 
     def __init__(self, plan, seed=0, noise="default", offset=40, profile=False, listen=(), params=None, kind="rover",
-                 one_core=True, sample_every_steps=1):
+                 one_core=True, sample_every_steps=1, plant_link="hosted"):
         self.tmp = tempfile.mkdtemp(prefix="bench-")
         if params:
             with open(os.path.join(self.tmp, "p.json"), "w") as f:
                 json.dump(params, f)
         self.ports = ports_for(0, offset, 15000 + offset)
-        self.world = World([VehicleSpec(kind, self.ports.plant_tcp)], seed=seed, speedup=math.inf,
-                           noise=SensorNoise.preset(noise), log=lambda text: None)
+        hosted = plant_link == "hosted"
+        self.world = World([VehicleSpec(kind, self.ports.plant_tcp, hosted=hosted, sysid=1)], seed=seed,
+                           speedup=math.inf, noise=SensorNoise.preset(noise), log=lambda text: None)
         self.samples = []           # (t, north, east, speed, yaw) of the truth, every sample_every_steps
         self.sample_every_steps = sample_every_steps     # a speed run samples sparsely: it measures the stack
         self.world.observers.append(self._sample)
         self.fw_profile = os.path.join(self.tmp, "fw.prof") if profile else None
-        cmd = [sys.executable, "-m", "firmware_sim", "--vehicle", kind, "--instance", str(self.ports.instance),
-               "--sysid", "1",
-               "--gcs-port", str(self.ports.gcs_udp), "--param-file", os.path.join(self.tmp, "p.json"),
-               "--mission", plan, "--autostart"]
+        argv = ["--vehicle", kind, "--instance", str(self.ports.instance), "--sysid", "1",
+                "--gcs-port", str(self.ports.gcs_udp), "--param-file", os.path.join(self.tmp, "p.json"),
+                "--mission", plan, "--autostart"]
+        if hosted:
+            argv += ["--plant", "hosted", "--cosim-fd", "{fd0}", "--world-seed", str(seed), "--noise", noise]
         if self.fw_profile:
-            cmd += ["--profile", self.fw_profile]
+            argv += ["--profile", self.fw_profile]
         self.listen = set(listen)
         self.messages = []
         self.gcs = None
         if self.listen:
             self.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.ports.gcs_udp}", source_system=250)
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
+        self.launcher = Launcher(cwd=ROOT, stdout=subprocess.DEVNULL)
+        end = self.world.vehicle_ends.pop(0, None)
+        self.proc = self.launcher.start(argv, [end.fileno()] if end else [])
+        if end:
+            end.close()
         atexit.register(self._kill)       # a bench that fails half-way leaves no autopilot behind
         self.saved_affinity, self.core = pin_like_bridge_up(self.proc.pid, one_core)
         self.world.wait_for_autopilots(20)
@@ -67,11 +77,14 @@ class Run:
     def _sample(self, world):
         if world.step_count % self.sample_every_steps:
             return
-        plant = world.slots[0].plant
-        if hasattr(plant, "speed_m_s"):
-            self.samples.append((world.time_s, plant.north_m, plant.east_m, plant.speed_m_s, plant.yaw_rad))
+        slot = world.slots[0]
+        t = slot.truth
+        if slot.spec.kind == "rover":
+            yaw = yaw_of(t.quat_wxyz)
+            speed = t.vel_ned_m_s[0] * math.cos(yaw) + t.vel_ned_m_s[1] * math.sin(yaw)
+            self.samples.append((world.time_s, t.pos_ned_m[0], t.pos_ned_m[1], speed, yaw))
         else:
-            self.samples.append((world.time_s, *plant.truth.pos_ned_m))
+            self.samples.append((world.time_s, *t.pos_ned_m))
 
     def _listen(self):
         while not self.stop_listening.is_set():
@@ -103,6 +116,7 @@ class Run:
             self.listener.join()
         self.proc.terminate()
         self.proc.wait()
+        self.launcher.close()
         self.world.close()
         os.sched_setaffinity(0, self.saved_affinity)
         if self.gcs:
@@ -112,7 +126,7 @@ class Run:
     def _kill(self):
         if self.proc.poll() is None:
             self.proc.kill()
-            self.proc.wait()
+            self.launcher.close()
 
 
 def pin_like_bridge_up(autopilot_pid, one_core=True):
