@@ -18,9 +18,11 @@ vehicle's "plant" link). Step k runs simulated time from k * T to (k + 1) * T, T
                                yaw rate as yawspeed
     COMMAND_INT MAV_CMD_USER_1 the grant: x = k, y = T [us], param2 = n, the steps to run (k .. k + n - 1),
                                param1 = charging power [W] (the helicopter is parked on a deck with
-                               its motor off). n > 1 only while the vehicle shares nothing with the others
+                               its motor off), param3 = 1: report the last step only (nobody records
+                               the others). n > 1 only while the vehicle shares nothing with the others
                                (the world batches steps at a high speed-up: one exchange, n steps)
-  vehicle -> world, at the end of each step k of the grant (its ground truth at (k + 1) T)
+  vehicle -> world, at the end of each step k of the grant, or of the last (param3), its ground truth at
+  (k + 1) T
     ODOMETRY                   pose, velocity (local NED), body rates
     EXTENDED_SYS_STATE         landed_state ON_GROUND (touching the ground or a deck) / IN_AIR: on a change
     HIL_ACTUATOR_CONTROLS      the outputs it held (flags: MAV_MODE_FLAG_SAFETY_ARMED): when arming or the
@@ -56,6 +58,7 @@ TO_WORLD = (mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_odometry_message,
             mavlink.MAVLink_battery_status_message, mavlink.MAVLink_extended_sys_state_message,
             mavlink.MAVLink_hil_actuator_controls_message, mavlink.MAVLink_command_ack_message)
 RECV_BYTES = 1 << 16
+ODOMETRY_HEAD_FIELDS = 11         # time_usec .. yawspeed: the pose; the covariances are not read
 
 
 def socket_pair():
@@ -123,10 +126,10 @@ def pose_of(msg) -> Pose:
 class Link:
     """One end of the link: framing, and reads that never block."""
 
-    def __init__(self, sock, sysid, receives):
+    def __init__(self, sock, sysid, receives, heads=None):
         self.sock = sock
         self.encoder = Encoder(sysid, 1, TO_WORLD + TO_VEHICLE)
-        self.decoder = Decoder(receives)
+        self.decoder = Decoder(receives, heads)
         self.tap = None                 # callable("in" | "out", raw bytes): the recorder's copy
 
     def fileno(self):
@@ -171,7 +174,7 @@ class CosimSlot:
         self.kind = spec.kind
         self.sysid = spec.sysid
         self.label = f"{spec.kind}{index}"
-        self.link = Link(sock, 0, TO_WORLD)
+        self.link = Link(sock, 0, TO_WORLD, heads={mavlink.MAVLink_odometry_message: ODOMETRY_HEAD_FIELDS})
         self.link.tap = self._tap
         self.truth = TruthState(pos_ned_m=list(spec.spawn_ned_m))
         self.pose = None                # the last reported Pose
@@ -184,7 +187,6 @@ class CosimSlot:
         self.awaiting = False
         self.asked_at_wall = 0.0
         self.gone = False
-        self.deck_frame = b""           # its ODOMETRY as a deck, for the helicopters (UGVs only)
         self._deck_framer = None
 
     def _tap(self, direction, data):
@@ -197,10 +199,10 @@ class CosimSlot:
     def stop_waiting(self):
         self.awaiting = False
 
-    def grant(self, index, step_us, decks: bytes, charge_w: float, steps=1):
+    def grant(self, index, step_us, decks: bytes, charge_w: float, steps=1, every_step=True):
         """Send steps index .. index + steps - 1: the decks it may touch, then the grant."""
         frame = self.link.encoder.pack(mavlink.MAVLink_command_int_message, self.sysid, 1, 0, COSIM_STEP, 0, 0,
-                                       charge_w, float(steps), 0.0, 0.0, index, step_us, 0.0)
+                                       charge_w, float(steps), 0.0 if every_step else 1.0, 0.0, index, step_us, 0.0)
         if self.link.send(decks + frame):
             self.awaiting = True
             self.asked_at_wall = time.monotonic()
@@ -239,8 +241,6 @@ class CosimSlot:
             t.omega_body_rad_s = list(pose.rates)
             if extras:
                 self._apply_extras(extras)
-            if self.kind == "rover":
-                self.deck_frame = self.deck_framer()(pose)
 
     def _apply_extras(self, extras):
         t = self.truth

@@ -56,6 +56,7 @@ class Grant:
     cycles: int
     steps: int = 1
     step_cycles: int = 1
+    every_step: bool = True          # report each step's truth (else only the last step's)
 
 
 class HostedPlant:
@@ -136,17 +137,20 @@ class HostedPlant:
         self.step_decks, self.decks = self.decks, []
         cycles = step_us // self.period_us
         self.report = []
-        return Grant(index, index * cycles, steps * cycles, steps, cycles)
+        return Grant(index, index * cycles, steps * cycles, steps, cycles, grant.param3 == 0.0)
 
     def step_done(self, grant: Grant, cycle: int, controls, armed: bool):
         """A step of the grant ended with this cycle: its ground truth and what changed of the rest
-        join the report (bridge/cosim.py)."""
+        join the report (bridge/cosim.py); of a grant that wants the last step only, only that one."""
+        last = cycle == grant.first_cycle + grant.cycles
+        if not (grant.every_step or last):
+            return
         t = self.plant.truth_array().tolist()
         index = grant.index + (cycle - grant.first_cycle) // grant.step_cycles - 1
         time_us = (index + 1) * self.step_us
         pack = self.packers.pack
         batch = b""
-        once_a_second = time_us % 1_000_000 == 0
+        once_a_second = time_us % 1_000_000 == 0 or not grant.every_step
         landed = mavlink.MAV_LANDED_STATE_ON_GROUND if t[19] else mavlink.MAV_LANDED_STATE_IN_AIR
         if landed != self.reported_landed:
             self.reported_landed = landed

@@ -4,6 +4,7 @@ link; a vehicle hosting its own plant builds the same messages in its process.
 
 Each function returns the message's field values in declaration order (message class first).
 """
+import collections
 import math
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -37,7 +38,15 @@ def battery_status(truth: TruthState):
         mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0)
 
 
+_RECORDS = {}
+
+
 def message(fields):
-    """A pymavlink message object from the fields above (what the autopilot's handlers read)."""
+    """The message as a record with the message's field names (what the autopilot's handlers read),
+    without a pymavlink message's construction cost: a vehicle hosting its plant makes one per GPS fix
+    and camera frame."""
     cls, *values = fields
-    return cls(*values)
+    record = _RECORDS.get(cls)
+    if record is None:
+        record = _RECORDS[cls] = collections.namedtuple(cls.msgname, cls.fieldnames)
+    return record(*values)

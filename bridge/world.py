@@ -217,8 +217,10 @@ class World:
                     s.stop_waiting()
 
     def _grant_hosted(self, steps=1):
-        """The start of a co-simulation step: each hosted vehicle gets the decks near it and the grant."""
+        """The start of a co-simulation step: each hosted vehicle gets the decks near it and the grant;
+        the truth of every step of it is asked for while an observer (truth log, recording) reads it."""
         index = self.step_count // self.cosim_steps
+        every_step = bool(self.observers)
         deck_frames = {}
         for slot in self.hosted:
             if slot.gone or not slot.ready:
@@ -230,7 +232,7 @@ class World:
                                  if other.spec.kind == "rover" and self._near(other, slot))
                 if self._docked(slot.truth, slot.controls[4], slot.on_ground):
                     charge = CHARGER_POWER_W
-            slot.grant(index, self.cosim_step_us, decks, charge, steps)
+            slot.grant(index, self.cosim_step_us, decks, charge, steps, every_step)
 
     def _batch(self, max_steps):
         """How many co-simulation steps to grant at once (see BATCH_MAX)."""
@@ -256,7 +258,7 @@ class World:
         frame = cache.get(rover.index)
         if frame is None:
             if rover.hosted:
-                frame = rover.deck_frame or rover.deck_framer()(self._spawn_pose(rover))
+                frame = rover.deck_framer()(rover.pose or self._spawn_pose(rover))
             else:
                 frame = rover.deck_framer()(self._pose_of_plant(rover))
             cache[rover.index] = frame
@@ -314,13 +316,14 @@ class World:
         self._reports_until_s = (self.step_count + steps) * self.dt
         self._await([s for s in self.hosted if s.waiting()])
         self._reports_until_s = None
-        for _ in range(steps):
-            self.step_count += 1
+        observers = self.observers
+        for _ in range(steps if observers else 1):
+            self.step_count += 1 if observers else steps
             self.time_s = self.step_count * self.dt
             time_us = self.step_count * self.cosim_step_us
             for slot in self.hosted:
                 slot.apply(time_us)
-            for observer in self.observers:
+            for observer in observers:
                 observer(self)
 
     def _step_plant(self, slot):

@@ -113,22 +113,28 @@ class Autopilot:
 
     # --- events used by the services ------------------------------------------------------------------
     def listened(self) -> bool:
-        """Whether a client has spoken lately on any link, or a recorder is attached: else only the
-        HEARTBEAT is sent (links.py). Looked at again every LISTENED_RECHECK_S of wall time (the
+        """Whether a client is there (it has spoken lately, or a UDP default remote takes our
+        HEARTBEATs) or a recorder is attached: else only the HEARTBEAT is sent (links.py). Looked at again every LISTENED_RECHECK_S of wall time (the
         streams ask every cycle)."""
         now = time.monotonic()
         if now - self._listened_at > LISTENED_RECHECK_S:
             self._listened_at = now
-            self._listened = (self.recording or self.tcp.listened()
-                              or any(link.listened(now) for link in self.links))
+            listened = self.recording or self.tcp.listened() or any(link.listened(now) for link in self.links)
+            if listened and not self._listened:
+                self.telemetry.next_any_due = 0.0           # the streams resume at the next tick
+            self._listened = listened
         return self._listened
 
     def broadcast(self, msg):
         """To every link; while nobody listens, the HEARTBEAT only (so clients find the vehicle)."""
-        if not self.listened() and msg.get_msgId() != C.MAVLINK_MSG_ID_HEARTBEAT:
+        heartbeat = msg.get_msgId() == C.MAVLINK_MSG_ID_HEARTBEAT
+        if not heartbeat and not self.listened():
             return
         data = self.framer.frame(msg)
+        now = time.monotonic() if heartbeat else None
         for link in self.links:
+            if heartbeat:
+                link.heartbeat_going(now)
             link.broadcast_bytes(data)
         self.tcp.broadcast_bytes(data)
 
@@ -273,6 +279,9 @@ class Autopilot:
 
     def _serve(self, peer, msg):
         """One GCS message. Whatever a message does wrong, the autopilot keeps flying and says so."""
+        if not self._listened:              # a client spoke: its answers and the streams go out now
+            self._listened, self._listened_at = True, time.monotonic()
+            self.telemetry.next_any_due = 0.0
         try:
             self.handle_gcs(peer, msg)
         except Exception as exc:        # noqa: BLE001  (a bug must not take the vehicle down)

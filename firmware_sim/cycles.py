@@ -143,7 +143,8 @@ class HostedCycles:
             now_us = cycle * period_us
             dt = ap.cycle_start(now_us)
             self._slow_sensors(now_us)
-            step_left = step_cycles - (cycle - grant.first_cycle) % step_cycles
+            # A block stops at a step's end where the world wants that step's truth, else at the grant's.
+            step_left = (step_cycles - (cycle - grant.first_cycle) % step_cycles) if grant.every_step else end - cycle
             if self.block_left:
                 n, active, begun = min(self.block_left, step_left), self.block_active, False
                 self.block_left -= n
@@ -157,7 +158,7 @@ class HostedCycles:
             ap.last_sensor_t = (now_us + (n - 1) * period_us) * 1e-6
             ap.telemetry.tick()
             cycle += n
-            if n == step_left:
+            if n == step_left:                       # (the last step's end when only it is reported)
                 plant.step_done(grant, cycle, self.controls, ap.state.armed)
         plant.finish(grant)
         ap.account_load(time.perf_counter() - started, grant.cycles * plant.period_s)
@@ -190,7 +191,7 @@ class HostedCycles:
     def _outer_layer(self, dt):
         """The cycle's Python part: checks, navigator, controller. Returns (cycles until the outer
         layer runs again, whether the compiled loop runs the vehicle's loops: the helicopter's inner
-        loops, the rover's loops (its navigator runs every cycle))."""
+        loops, the rover's loops)."""
         ap = self.ap
         ap.vehicle_checks()
         ap.navigate()
@@ -198,7 +199,7 @@ class HostedCycles:
         if not self.heli:
             ctl.set_setpoint(ap.setpoint)
             self.compiled.first_dt = dt
-            return 1, True
+            return ctl.nav_div, True
         if not ctl.start_cycle(ap.setpoint, ap.est, dt):
             controls = self.controls
             controls[0] = controls[1] = controls[2] = controls[3] = controls[4] = 0.0
@@ -221,6 +222,8 @@ class HostedCycles:
             ap.controls_changed(self.controls)
             if heli:
                 ap.controller.inner_cycles_done(n - 1 if begun else n)
+            else:
+                ap.controller.cycles_done(n)
 
     def close(self):
         self.plant.close()

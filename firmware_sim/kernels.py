@@ -73,6 +73,7 @@ mag_yaw = _declare("coop_mag_yaw", _i, _d, _d, _d, _d, _d, _p)
 heli_begin_cycle = _declare("coop_heli_begin_cycle", _d, _p, _p, _d)
 heli_inner = _declare("coop_heli_inner", None, _p, _p, _p, _d)
 rover_control = _declare("coop_rover_control", None, _p, _p, _p, _p, _d, _p)
+heli_outer = _declare("coop_heli_outer", None, _p, _p, _p, _p, _p, _d)
 
 
 class Cycles(ctypes.Structure):

@@ -3,16 +3,23 @@
 cannot corrupt another's stream. All links share one framer: a broadcast is packed once and the
 same bytes go to every peer (one sequence counter for the component, as a router would see it).
 
-Telemetry costs nothing while nobody listens: the autopilot builds its streams only once a client
-has spoken on some link (QGroundControl, MAVProxy, MAVSDK and our planner heartbeat back as soon as
-they hear the vehicle) or a recorder is attached; until then it sends its HEARTBEAT alone, to the
-ports clients listen on (14550, 14540+i), so they can find it. Once streams flow they go to the
-default remote and to every peer heard from, as PX4 does.
+Telemetry costs nothing while nobody listens: the autopilot builds its streams only while a client
+is there, and otherwise sends its HEARTBEAT alone, to the ports clients listen on (14550, 14540+i),
+so they can find it. A client is there when it has spoken lately (QGroundControl, MAVProxy, MAVSDK
+and our planner heartbeat back as soon as they hear the vehicle), when a recorder is attached, or
+when the default remote takes our HEARTBEATs: a passive listener (`udpin:` that never sends) gets
+the streams too. Nobody bound there shows as an ICMP port-unreachable, which Linux reports on an
+unconnected socket with IP_RECVERR; a remote that never answers with ICMP counts as listening, so
+the fallback is PX4's behaviour. Once streams flow they go to the default remote and to every peer
+heard from, as PX4 does.
 """
+import math
 import socket
 import time
 
 PEER_SILENCE_S = 10.0        # a UDP link whose peers are all this silent (wall clock) has no listener
+IP_RECVERR = getattr(socket, "IP_RECVERR", 11)   # Linux value; Python does not export it
+ICMP_SETTLE_S = 0.05         # a HEARTBEAT not bounced within this long reached a bound socket
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -65,6 +72,14 @@ class UdpLink:
         self.peers = {default_remote: self.default}
         self.heard = {}             # address -> wall time the peer last sent us something
         self.bad_frames = 0
+        try:
+            self.sock.setsockopt(socket.IPPROTO_IP, IP_RECVERR, 1)
+            self.reports_refusals = True
+        except OSError:
+            self.reports_refusals = False
+        self.probed_at = -math.inf      # wall time of the last HEARTBEAT to the default remote
+        self.refused_at = -math.inf     # wall time the default remote last bounced a datagram
+        self.default_takes = False      # as of the last settled HEARTBEAT
 
     def fileno(self):
         return self.sock.fileno()
@@ -72,18 +87,55 @@ class UdpLink:
     def write(self, peer, data):
         if self.tap:
             self.tap(self.name, "out", data)
-        try:
-            self.sock.sendto(data, peer.address)
-        except OSError:
-            pass      # nobody listening yet; UDP telemetry is fire-and-forget
+        for _ in range(2):
+            try:
+                self.sock.sendto(data, peer.address)
+                return
+            except ConnectionRefusedError:
+                self._read_refusals()     # an earlier datagram bounced, and this one was not sent
+            except OSError:
+                return    # nobody listening yet; UDP telemetry is fire-and-forget
+
+    def heartbeat_going(self, now_wall):
+        """A HEARTBEAT goes out next: it probes whether the default remote has a listener (the
+        previous one is settled first, so its bounce cannot be taken for this one's)."""
+        self._read_refusals()
+        self._settle(now_wall)
+        self.probed_at = now_wall
 
     def listened(self, now_wall) -> bool:
-        """Whether a peer has been heard within PEER_SILENCE_S."""
+        """Whether a peer has been heard within PEER_SILENCE_S or the default remote takes our
+        HEARTBEATs."""
         heard = self.heard
-        return bool(heard) and now_wall - max(heard.values()) < PEER_SILENCE_S
+        if heard and now_wall - max(heard.values()) < PEER_SILENCE_S:
+            return True
+        self._read_refusals()
+        self._settle(now_wall)
+        return self.default_takes
+
+    def _settle(self, now_wall):
+        if self.refused_at >= self.probed_at:
+            self.default_takes = False            # something bounced since the last HEARTBEAT
+        elif now_wall - self.probed_at > ICMP_SETTLE_S:
+            self.default_takes = True             # it went out and nothing came back
+
+    def _read_refusals(self):
+        """Drain the socket's error queue: note when the default remote bounced a datagram."""
+        if not self.reports_refusals:
+            return
+        while True:
+            try:
+                _, _, _, address = self.sock.recvmsg(64, 512, socket.MSG_ERRQUEUE)
+            except OSError:
+                return
+            if address == self.default.address:
+                self.refused_at = time.monotonic()
+            elif address in self.peers:           # a client that went away: forget it
+                del self.peers[address]
+                self.heard.pop(address, None)
 
     def broadcast_bytes(self, data):
-        for peer in self.peers.values():
+        for peer in tuple(self.peers.values()):
             self.write(peer, data)
 
     def receive(self):
@@ -93,6 +145,9 @@ class UdpLink:
                 data, addr = self.sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
                 return
+            except ConnectionRefusedError:
+                self._read_refusals()     # a datagram of ours bounced; the socket still works
+                continue
             except OSError:
                 return
             peer = self.peers.get(addr)

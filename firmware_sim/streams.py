@@ -104,12 +104,12 @@ class Telemetry:
         if now + 1e-9 < self.next_any_due:
             return                      # (the wall-clock heartbeat floor is the main loop's housekeeping)
         wall = time.monotonic()
-        listened = self.ap.listened()   # nobody listening: only the HEARTBEAT that lets clients find us
+        if not self.ap.listened():      # nobody listening: only the HEARTBEAT that lets clients find us
+            self._heartbeat_only(now, wall)
+            return
         for mid, interval in self.intervals_s.items():
             if now + 1e-9 >= self.next_due.get(mid, 0.0):
                 self.next_due[mid] = max(self.next_due.get(mid, 0.0) + interval, now)
-                if not listened and mid != C.MAVLINK_MSG_ID_HEARTBEAT:
-                    continue
                 if mid not in self.client_set and \
                         wall - self.last_sent_wall.get(mid, -math.inf) < 1.0 / MAX_WALL_RATE_HZ:
                     continue
@@ -118,6 +118,21 @@ class Telemetry:
                 if msg is not None:
                     self.ap.broadcast(msg)
         self.next_any_due = min((self.next_due[m] for m in self.intervals_s), default=math.inf)
+
+    def _heartbeat_only(self, now, wall):
+        """The streams' schedule with nobody listening: the HEARTBEAT on its own; the other streams
+        pick up at their next interval once a client speaks."""
+        hb = C.MAVLINK_MSG_ID_HEARTBEAT
+        interval = self.intervals_s.get(hb)
+        if interval is None:
+            self.next_any_due = math.inf
+            return
+        if now + 1e-9 >= self.next_due.get(hb, 0.0):
+            self.next_due[hb] = max(self.next_due.get(hb, 0.0) + interval, now)
+            if wall - self.last_sent_wall.get(hb, -math.inf) >= 1.0 / MAX_WALL_RATE_HZ:
+                self.last_sent_wall[hb] = wall
+                self.ap.broadcast(self.heartbeat())
+        self.next_any_due = self.next_due[hb]
 
     def heartbeat_floor(self):
         """1 Hz of wall time at least: HEARTBEAT, and SYS_STATUS too while the simulator is away (the

@@ -7,6 +7,7 @@ message's CRC_EXTRA, truncated MAVLink 2 payloads) with one struct call per mess
 writes only the message types it is given; anything else on the link is skipped whole, and damaged
 frames are counted and skipped. Frames are byte-identical to pymavlink's (tests check it).
 """
+import re
 import struct
 
 import fastcrc
@@ -22,9 +23,10 @@ _CRC = struct.Struct("<H")
 
 class _Spec:
     """Per-message layout: the struct of its wire order, CRC_EXTRA, and two small functions made once
-    from the definition (as namedtuple makes its class): wire tuple -> record, field values -> wire tuple."""
+    from the definition (as namedtuple makes its class): wire tuple -> record, field values -> wire tuple.
+    head: decode only the first `head` fields in wire order (the rest are checked, not unpacked)."""
 
-    def __init__(self, cls):
+    def __init__(self, cls, head=None):
         self.cls = cls
         self.msg_id = cls.id
         self.name = cls.msgname
@@ -35,17 +37,26 @@ class _Spec:
         # Where each declared field sits in the flat wire-order tuple.
         slots = {}
         i = 0
-        for name, length in zip(cls.ordered_fieldnames, cls.array_lengths):
+        names = cls.ordered_fieldnames if head is None else cls.ordered_fieldnames[:head]
+        for name, length in zip(names, cls.array_lengths):
             slots[name] = f"list(w[{i}:{i + length}])" if length else f"w[{i}]"
             i += length or 1
-        self.record = _record_class(cls, [slots[name] for name in cls.fieldnames])
+        if head is not None:                     # a struct of the head alone, read where it lies
+            self.unpacker = struct.Struct("<" + "".join(_wire_formats(cls)[:head]))
+        self.record = _record_class(cls, [slots[name] for name in cls.fieldnames if name in slots],
+                                    [name for name in cls.fieldnames if name in slots])
         wire = [f"*v[{cls.fieldnames.index(name)}]" if length else f"v[{cls.fieldnames.index(name)}]"
                 for name, length in zip(cls.ordered_fieldnames, cls.array_lengths)]
         self.to_wire = eval(f"lambda v: ({', '.join(wire)},)")      # noqa: S307 (our own field names)
 
 
-def _record_class(cls, sources):
-    fields = tuple(cls.fieldnames)
+def _wire_formats(cls):
+    """The struct format of each field in wire order ('4f' for an array of four floats)."""
+    return [count + code for count, code in re.findall(r"(\d*)([a-zA-Z])", cls.unpacker.format.lstrip("<"))]
+
+
+def _record_class(cls, sources, fields=None):
+    fields = tuple(cls.fieldnames if fields is None else fields)
     namespace = {}
     body = "".join(f"    self.{name} = {source}\n" for name, source in zip(fields, sources))
     exec(f"def __init__(self, w):\n{body}", namespace)      # noqa: S102 (our own field names)
@@ -76,8 +87,11 @@ def _record_class(cls, sources):
 
 
 class Decoder:
-    def __init__(self, classes):
-        self.specs = {cls.id: _Spec(cls) for cls in classes}
+    def __init__(self, classes, heads=None):
+        """heads: {message class: fields to decode} for messages read only in part (their leading
+        fields in wire order; a record then has just those)."""
+        heads = {cls.id: n for cls, n in (heads or {}).items()}
+        self.specs = {cls.id: _Spec(cls, heads.get(cls.id)) for cls in classes}
         self.pending = b""          # the start of a frame the next read completes
         self.bad_frames = 0
 
@@ -112,10 +126,10 @@ class Decoder:
                 self.bad_frames += 1
                 pos = start + 1               # resynchronise on the next start byte
                 continue
-            if length == spec.size:
+            if length >= spec.unpacker.size:
                 flat = spec.unpacker.unpack_from(data, start + 10)
             else:                             # MAVLink 2 trims trailing zeros
-                flat = spec.unpacker.unpack(checked[9:] + spec.zeros[length:])
+                flat = spec.unpacker.unpack_from(checked[9:] + spec.zeros[length:])
             record = spec.record(flat)
             record._source = (data[start + 5], data[start + 6])
             out.append(record)

@@ -90,6 +90,46 @@ enum {
     G_N = 44
 };
 
+/* ---- the helicopter's outer loops (heli_outer.c; firmware_sim/heli/control.py describes them) ---- */
+enum {                      /* their state; NaN stands for "none" */
+    O_VEL_INT = 0,          /* horizontal velocity integrator (n, e) */
+    O_VEL_ERR_PREV = 2,     /* last velocity error (n, e), NaN: none */
+    O_VEL_D = 4,            /* its filtered derivative */
+    O_VZ_INT = 6,           /* climb-rate integrator */
+    O_HOLD = 7,             /* position held on an axis that lost its target (n, e, d) */
+    O_HOLD_YAW = 10,
+    O_GROUND_DOWN = 11,     /* the surface stood on or taken off from (NED down) */
+    O_LAND_TIMER = 12, O_LAND_MAYBE = 13, O_DESCENT_TIME = 14,
+    O_FLYING = 15, O_LANDED = 16,
+    O_HOVER_COL = 17,       /* the learned hover collective */
+    O_SAT_TILT = 18, O_SAT_COL_LOW = 19, O_SAT_COL_HIGH = 20,
+    O_MODE = 21,            /* OM_* */
+    O_POS_SP = 22, O_VEL_SP = 25, O_ACC_SP = 28,     /* diagnostics */
+    O_N = 31
+};
+enum { OM_IDLE, OM_GROUND, OM_TRAJECTORY, OM_LAND };
+enum {                      /* their gains: the parameter table's values */
+    OG_K_XY, OG_VXY_P, OG_VXY_I, OG_VXY_D, OG_VXY_I_LIM, OG_ACC_HOR_MAX, OG_VXY_MAX, OG_TILT_MAX,
+    OG_K_Z, OG_VZ_P, OG_VZ_I, OG_VZ_I_LIM, OG_VZ_UP, OG_VZ_DN, OG_LAND_SPEED, OG_LAND_CRAWL, OG_LAND_SLOW_ALT,
+    OG_HOVER_LEARN, OG_HOVER_TC, OG_COL_ZERO, OG_COL_MIN, OG_COL_MAX, OG_COL_LAND_MIN, OG_TKOFF_HGT,
+    OG_LAND_VZ, OG_LAND_COL_FRAC, OG_LAND_DET_T, OG_LAND_COL_RATE, OG_ROLL_TRIM,
+    OG_N
+};
+enum {                      /* what the outer loops fly, sanitised: NaN = not given */
+    HSP_KIND,               /* OM_GROUND, OM_TRAJECTORY or OM_LAND */
+    HSP_TARGET = 1,         /* n, e, d */
+    HSP_VEL = 4,            /* velocity feed-forward n, e, d */
+    HSP_ACC = 7,            /* acceleration feed-forward n, e, d (0 when not given) */
+    HSP_YAW = 10, HSP_YAW_RATE = 11,
+    HSP_DESCENT_RATE = 12,  /* land */
+    HSP_ATT_OVERRIDE = 13, HSP_OVERRIDE = 14,   /* 1: roll, pitch, yaw below replace the horizontal loops */
+    HSP_RATE_OVERRIDE = 17, /* 1: a body-rate override is on (no hover learning) */
+    HSP_N = 18
+};
+/* The outer loops once (every H_OUTER_DIV cycles, dt since the last time): the attitude targets,
+ * the yaw-rate feed-forward and the collective command into the inner loops' state s. */
+void coop_heli_outer(double *o, double *s, const double *og, const double *est, const double *sp, double dt);
+
 /* The start of an active cycle: the cycle length (sanitised), the D-term gain for it, the rotor's
  * run-up clock and the outer loops' elapsed time. Returns the cycle length used. */
 double coop_heli_begin_cycle(double *s, double *g, double dt);
@@ -136,7 +176,7 @@ typedef struct coop_cycles {
     const double *truth_origin;     /* non-NULL: estimate = truth (SITL_EST_TRUTH), frame origin in its NED */
     int64_t period_us;
     double period_s;
-    double first_dt;                /* the rover's loops: the first cycle's length as the autopilot saw it */
+    double first_dt;                /* the rover's loops: the first cycle's length as the autopilot saw it (begun) */
 } coop_cycles;
 
 /* n sensor cycles, the first at first_us [us of simulated time]:

@@ -20,7 +20,8 @@ void coop_run_cycles(const coop_cycles *c, int64_t first_us, int n, int active, 
                 controls[k] = c->heli_s[S_OUT + k];
             controls[4] = c->heli_g[G_RSC_SETPOINT];
         } else if (active && c->rover_s) {
-            coop_rover_control(c->rover_s, c->rover_g, est, c->rover_sp, i == 0 ? c->first_dt : gap, controls);
+            coop_rover_control(c->rover_s, c->rover_g, est, c->rover_sp, (i == 0 && begun) ? c->first_dt : gap,
+                               controls);
         }
         plant->step(plant->ctx, controls, c->period_s);
         double next_s = (double)(now_us + c->period_us) * 1e-6;

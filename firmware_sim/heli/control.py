@@ -1,10 +1,11 @@
 """Single-rotor helicopter control: the ArduPilot-TradHeli / PX4-multicopter cascade (reference
-vehicle-dynamics.md 2.2, 7.1, 7.2, 7.6), at 400 Hz; the inner loops are compiled (inner_loop.py,
-firmware_sim/c/heli_inner.c).
+vehicle-dynamics.md 2.2, 7.1, 7.2, 7.6), at 400 Hz. The loops are compiled (firmware_sim/c:
+heli_outer.c, heli_inner.c); this class holds their state, gains and parameters, decides what a
+setpoint asks for and hands it to them as numbers, and keeps the mode logic.
 
   position P -> velocity PID (+ velocity and acceleration feed-forward) -> acceleration
     -> lean angles (tilt limit, hover roll trim)                          } outer, every H_OUTER_DIV
-  altitude P -> climb-rate PI -> acceleration -> collective               } cycles (100 Hz)
+  altitude P -> climb-rate PI -> acceleration -> collective               } cycles (50 Hz)
     (hover-collective feed-forward, tilt boost, learning of H_COL_HOVER)
   attitude target -> input shaping (sqrt controller, rate and acceleration limits)
     -> quaternion error P + shaped rate feed-forward -> body-rate PID + large FF
@@ -33,6 +34,8 @@ altitude loop keeps flying the setpoint in both.
 """
 import math
 
+import numpy as np
+
 from .. import kernels
 from ..setpoint import Setpoint
 from . import inner_loop
@@ -40,11 +43,40 @@ from .inner_loop import (S_ATT_PITCH, S_ATT_ROLL, S_ATT_YAW, S_COLLECTIVE, S_COL
                          S_ON_GROUND, S_OUT, S_OUTER_DT, S_OVERRIDE, S_OVERRIDE_P, S_RUN_TIME, S_SAT, S_SPOOLED,
                          S_YAW_RATE_FF)
 
-GRAVITY = 9.80665
 DEG = math.pi / 180.0
-_sqrt, _sin, _cos, _atan, _atan2 = math.sqrt, math.sin, math.cos, math.atan, math.atan2
 _HOLD = Setpoint("trajectory")          # no position, velocity or yaw: hold where we are
 _LAND = Setpoint("land")                # descend here at MPC_LAND_SPEED
+_L = kernels.layout
+O_VEL_INT, O_VEL_ERR_PREV, O_VEL_D, O_VZ_INT, O_HOLD, O_HOLD_YAW, O_GROUND_DOWN = (
+    _L(n) for n in ("O_VEL_INT", "O_VEL_ERR_PREV", "O_VEL_D", "O_VZ_INT", "O_HOLD", "O_HOLD_YAW", "O_GROUND_DOWN"))
+O_LAND_MAYBE, O_FLYING, O_LANDED, O_HOVER_COL, O_MODE, O_POS_SP, O_VEL_SP, O_ACC_SP, O_N = (
+    _L(n) for n in ("O_LAND_MAYBE", "O_FLYING", "O_LANDED", "O_HOVER_COL", "O_MODE", "O_POS_SP", "O_VEL_SP",
+                    "O_ACC_SP", "O_N"))
+O_SAT_TILT, O_SAT_COL_LOW, O_SAT_COL_HIGH = (_L(n) for n in ("O_SAT_TILT", "O_SAT_COL_LOW", "O_SAT_COL_HIGH"))
+MODES = ("idle", "ground", "trajectory", "land")            # OM_* in kernels.h, in this order
+_KIND = {name: _L(f"OM_{name.upper()}") for name in MODES}
+assert [_KIND[m] for m in MODES] == [0, 1, 2, 3]
+(HSP_KIND, HSP_TARGET, HSP_VEL, HSP_ACC, HSP_YAW, HSP_YAW_RATE, HSP_DESCENT_RATE, HSP_ATT_OVERRIDE, HSP_OVERRIDE,
+ HSP_RATE_OVERRIDE, HSP_N) = (_L(n) for n in ("HSP_KIND", "HSP_TARGET", "HSP_VEL", "HSP_ACC", "HSP_YAW",
+                                             "HSP_YAW_RATE", "HSP_DESCENT_RATE", "HSP_ATT_OVERRIDE", "HSP_OVERRIDE",
+                                             "HSP_RATE_OVERRIDE", "HSP_N"))
+# The outer loops' gains (kernels.h OG_*) from the parameter table (degrees to radians where marked).
+_GAINS = (("OG_K_XY", "MPC_XY_P", 1), ("OG_VXY_P", "MPC_XY_VEL_P_ACC", 1), ("OG_VXY_I", "MPC_XY_VEL_I_ACC", 1),
+          ("OG_VXY_D", "MPC_XY_VEL_D_ACC", 1), ("OG_VXY_I_LIM", "MPC_XY_VEL_I_LIM", 1),
+          ("OG_ACC_HOR_MAX", "MPC_ACC_HOR_MAX", 1), ("OG_VXY_MAX", "MPC_XY_VEL_MAX", 1),
+          ("OG_TILT_MAX", "MPC_TILTMAX_AIR", DEG), ("OG_K_Z", "MPC_Z_P", 1), ("OG_VZ_P", "MPC_Z_VEL_P_ACC", 1),
+          ("OG_VZ_I", "MPC_Z_VEL_I_ACC", 1), ("OG_VZ_I_LIM", "MPC_Z_VEL_I_LIM", 1), ("OG_VZ_UP", "MPC_Z_VEL_MAX_UP", 1),
+          ("OG_VZ_DN", "MPC_Z_VEL_MAX_DN", 1), ("OG_LAND_SPEED", "MPC_LAND_SPEED", 1),
+          ("OG_LAND_CRAWL", "MPC_LAND_CRWL", 1), ("OG_LAND_SLOW_ALT", "H_LAND_SLOW_ALT", 1),
+          ("OG_HOVER_LEARN", "H_HOVER_LEARN", 1), ("OG_HOVER_TC", "H_HOVER_TC", 1),
+          ("OG_COL_ZERO", "H_COL_ZERO_THRST", 1), ("OG_COL_MIN", "H_COL_MIN", 1), ("OG_COL_MAX", "H_COL_MAX", 1),
+          ("OG_COL_LAND_MIN", "H_COL_LAND_MIN", 1), ("OG_TKOFF_HGT", "H_TKOFF_HGT", 1), ("OG_LAND_VZ", "H_LAND_VZ", 1),
+          ("OG_LAND_COL_FRAC", "H_LAND_COL_FRAC", 1), ("OG_LAND_DET_T", "H_LAND_DET_T", 1),
+          ("OG_LAND_COL_RATE", "H_LAND_COL_RATE", 1), ("OG_ROLL_TRIM", "ATC_HOVR_ROL_TRM", DEG))
+assert len(_GAINS) == _L("OG_N")
+_GAIN_INDEX = [_L(og) for og, _, _ in _GAINS]
+_NAN3 = (math.nan, math.nan, math.nan)
+_ZERO3 = (0.0, 0.0, 0.0)
 
 
 def _finite(x, default):
@@ -56,50 +88,90 @@ def _finite(x, default):
     return x if -1e9 < x < 1e9 else default
 
 
-def _axis(vec, i):
-    """Component i of a setpoint vector as a finite float, or None."""
+def _vector(vec, missing):
+    """A setpoint vector as three finite floats, each component not given -> missing."""
     if vec is None:
-        return None
-    try:
-        return _finite(vec[i], None)
-    except (TypeError, IndexError, KeyError):
-        return None
-
-
-def _wrap(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+        return (missing, missing, missing)
+    out = []
+    for i in range(3):
+        try:
+            out.append(_finite(vec[i], missing))
+        except (TypeError, IndexError, KeyError):
+            out.append(missing)
+    return tuple(out)
 
 
 class SaturationFlags:
-    """Which actuator or limit is saturated (the rate outputs as of the outer loops' last run)."""
-    __slots__ = ("roll", "pitch", "yaw", "collective_low", "collective_high", "tilt")
+    """Which actuator or limit is saturated (as of the loops' last run): a view of their state."""
 
-    def __init__(self):
-        self.clear()
+    def __init__(self, controller):
+        self.c = controller
 
-    def clear(self):
-        self.roll = self.pitch = self.yaw = 0          # +1 / -1: limited in that direction
-        self.collective_low = self.collective_high = False
-        self.tilt = False
+    roll = property(lambda self: int(self.c.inner[S_SAT]))
+    pitch = property(lambda self: int(self.c.inner[S_SAT + 1]))
+    yaw = property(lambda self: int(self.c.inner[S_SAT + 2]))
+    tilt = property(lambda self: bool(self.c.outer[O_SAT_TILT]))
+    collective_low = property(lambda self: bool(self.c.outer[O_SAT_COL_LOW]))
+    collective_high = property(lambda self: bool(self.c.outer[O_SAT_COL_HIGH]))
 
     def __repr__(self):
         return (f"SaturationFlags(roll={self.roll}, pitch={self.pitch}, yaw={self.yaw}, "
                 f"collective_low={self.collective_low}, collective_high={self.collective_high}, tilt={self.tilt})")
 
 
-def _inner_value(index, kind=float):
-    """A property over the inner loops' state array (the outer loops' targets, the collective, the
-    rotor's run-up clock: both layers read them)."""
-    return property(lambda self: kind(self.inner[index]),
-                    lambda self, value: self.inner.__setitem__(index, float(value)))
+def _state(array, index, kind=float):
+    """A property over a loops' state array (inner or outer)."""
+    def get(self):
+        return kind(getattr(self, array)[index])
+
+    def put(self, value):
+        getattr(self, array)[index] = float(value)
+    return property(get, put)
+
+
+def _optional_state(index):
+    """A property over an outer-state entry that may be none (NaN in the array)."""
+    def get(self):
+        value = float(self.outer[index])
+        return None if value != value else value
+
+    def put(self, value):
+        self.outer[index] = math.nan if value is None else float(value)
+    return property(get, put)
+
+
+class _Pair:
+    """A list-like view of two entries of the outer state (vel_int, vel_d)."""
+
+    def __init__(self, array, index):
+        self.array, self.index = array, index
+
+    def __getitem__(self, i):
+        return float(self.array[self.index + i])
+
+    def __setitem__(self, i, value):
+        self.array[self.index + i] = value
+
+    def __iter__(self):
+        return iter(self.array[self.index:self.index + 2].tolist())
+
+    def __len__(self):
+        return 2
 
 
 class HeliController:
-    collective = _inner_value(S_COLLECTIVE)             # after the slew limit
-    collective_cmd = _inner_value(S_COLLECTIVE_CMD)     # the outer loops' command
-    yaw_rate_ff = _inner_value(S_YAW_RATE_FF)
-    run_time_s = _inner_value(S_RUN_TIME)
-    spooled = _inner_value(S_SPOOLED, bool)
+    collective = _state("inner", S_COLLECTIVE)             # after the slew limit
+    collective_cmd = _state("inner", S_COLLECTIVE_CMD)     # the outer loops' command
+    yaw_rate_ff = _state("inner", S_YAW_RATE_FF)
+    run_time_s = _state("inner", S_RUN_TIME)
+    spooled = _state("inner", S_SPOOLED, bool)
+    landed = _state("outer", O_LANDED, bool)
+    flying = _state("outer", O_FLYING, bool)
+    land_maybe = _state("outer", O_LAND_MAYBE, bool)
+    hover_collective = _state("outer", O_HOVER_COL)
+    vz_int = _state("outer", O_VZ_INT)
+    ground_down = _optional_state(O_GROUND_DOWN)
+    hold_yaw = _optional_state(O_HOLD_YAW)
 
     def __init__(self, params):
         self.params = params
@@ -109,13 +181,22 @@ class HeliController:
         if listeners is not None:
             listeners.append(self._param_changed)
         self.outputs = [0.0] * 16
-        self.saturated = SaturationFlags()
         self.rate_setpoint_override = None
         self.attitude_setpoint_override = None
-        self.hover_collective = float(self.p["H_COL_HOVER"])
         self.inner = inner_loop.new_state()    # shaping, reference model, rate PID, targets (kernels.h S_*)
-        self.inner_ptr = kernels.pointer(self.inner)
+        self.outer = np.zeros(O_N)             # the outer loops' integrators, detectors, modes (O_*)
+        self.og = np.zeros(len(_GAINS))        # their gains (OG_*)
+        self.sp = np.zeros(HSP_N)              # the setpoint they fly, as numbers (HSP_*)
+        self._bind()
+        self.saturated = SaturationFlags(self)
+        self.hover_collective = float(self.p["H_COL_HOVER"])
         self.reset()
+
+    def _bind(self):
+        self.inner_ptr, self.outer_ptr = kernels.pointer(self.inner), kernels.pointer(self.outer)
+        self.og_ptr, self.sp_ptr = kernels.pointer(self.og), kernels.pointer(self.sp)
+        if hasattr(self, "gains"):
+            self.gains_ptr = kernels.pointer(self.gains)
 
     def __deepcopy__(self, memo):
         """A copy with its own arrays and pointers to them (tests fork a flight in mid-air)."""
@@ -123,12 +204,11 @@ class HeliController:
         clone = copy.copy(self)
         memo[id(self)] = clone
         for name, value in self.__dict__.items():
-            if name not in ("inner_ptr", "gains_ptr", "params", "p"):
+            if not name.endswith("_ptr") and name not in ("params", "p", "saturated"):
                 setattr(clone, name, copy.deepcopy(value, memo))
         clone.params, clone.p = copy.deepcopy(self.params, memo), copy.deepcopy(self.p, memo)
-        clone.inner_ptr = kernels.pointer(clone.inner)
-        if hasattr(self, "gains"):
-            clone.gains_ptr = kernels.pointer(clone.gains)
+        clone.saturated = SaturationFlags(clone)
+        clone._bind()
         return clone
 
     # --- parameters ---------------------------------------------------------------------------------
@@ -147,55 +227,57 @@ class HeliController:
         self.gains = inner_loop.gains_from_params(p, DEG)
         self.gains_ptr = kernels.pointer(self.gains)
         self.inner[inner_loop.S_DT_LAST] = math.nan           # the D-term gain is worked out again
+        self.og[_GAIN_INDEX] = [p[name] * scale for _, name, scale in _GAINS]
         self.roll_trim = p["ATC_HOVR_ROL_TRM"] * DEG
-        self.k_xy = p["MPC_XY_P"]
-        self.k_vxy = (p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_D_ACC"], p["MPC_XY_VEL_I_LIM"])
-        self.acc_hor_max = p["MPC_ACC_HOR_MAX"]
-        self.vxy_max = p["MPC_XY_VEL_MAX"]
-        self.tilt_max = p["MPC_TILTMAX_AIR"] * DEG
-        self.k_z = p["MPC_Z_P"]
-        self.k_vz = (p["MPC_Z_VEL_P_ACC"], p["MPC_Z_VEL_I_ACC"], p["MPC_Z_VEL_I_LIM"])
-        self.vz_up, self.vz_dn = p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]
-        self.land_speed, self.land_crawl, self.land_slow_alt = p["MPC_LAND_SPEED"], p["MPC_LAND_CRWL"], p["H_LAND_SLOW_ALT"]
-        self.hover_learn, self.hover_tc = int(p["H_HOVER_LEARN"]), p["H_HOVER_TC"]
-        self.col_zero, self.col_min, self.col_max = p["H_COL_ZERO_THRST"], p["H_COL_MIN"], p["H_COL_MAX"]
-        self.col_land_min = p["H_COL_LAND_MIN"]
+        self.land_speed = p["MPC_LAND_SPEED"]
+        self.hover_learn = int(p["H_HOVER_LEARN"])
         self.rsc_setpoint = p["H_RSC_SETPOINT"]
-        self.tkoff_hgt = p["H_TKOFF_HGT"]
-        self.land_vz, self.land_col_frac, self.land_det_t = p["H_LAND_VZ"], p["H_LAND_COL_FRAC"], p["H_LAND_DET_T"]
-        self.land_col_rate = p["H_LAND_COL_RATE"]
         self.outer_div = max(1, int(p["H_OUTER_DIV"]))
 
     # --- state ------------------------------------------------------------------------------------
     def reset(self):
-        """Back to disarmed-on-the-ground: integrators, shaping, detectors and timers cleared."""
-        self.landed = True
-        self.saturated.clear()
+        """Back to disarmed-on-the-ground: integrators, shaping, detectors and timers cleared (the
+        learned hover collective stays)."""
+        hover = self.hover_collective
         self.inner[:] = inner_loop.new_state()     # also the run-up clock, the targets, the collective
-        self.vel_int = [0.0, 0.0]
-        self.vel_err_prev = None
-        self.vel_d = [0.0, 0.0]
-        self.vz_int = 0.0
-        self.collective = self.p["H_COL_LAND_MIN"]
-        self.collective_cmd = self.collective
-        self.hold_ned = [None, None, None]     # captured position for uncontrolled axes
-        self.hold_yaw = None
-        self.ground_down = None                # down coordinate of the surface we stand on / took off from
-        self.land_timer = 0.0
-        self.land_maybe = False
-        self.descent_time = 0.0
-        self.flying = False
-        self.mode = "idle"
+        o = self.outer
+        o[:] = 0.0
+        o[[O_VEL_ERR_PREV, O_VEL_ERR_PREV + 1, O_HOLD, O_HOLD + 1, O_HOLD + 2, O_HOLD_YAW, O_GROUND_DOWN]] = math.nan
+        o[O_LANDED] = 1.0
+        o[O_SAT_COL_LOW] = 0.0
+        o[O_HOVER_COL] = hover
+        self.collective = self.collective_cmd = self.p["H_COL_LAND_MIN"]
         self.cycle = 0
-        self.pos_sp = [0.0, 0.0, 0.0]          # diagnostics: last position / velocity targets
-        self.vel_sp = [0.0, 0.0, 0.0]
-        self.acc_sp = [0.0, 0.0, 0.0]
+
+    @property
+    def mode(self):
+        return MODES[int(self.outer[O_MODE])]
+
+    @property
+    def vel_int(self):
+        return _Pair(self.outer, O_VEL_INT)
+
+    @vel_int.setter
+    def vel_int(self, values):
+        self.outer[O_VEL_INT:O_VEL_INT + 2] = values
+
+    @property
+    def pos_sp(self):
+        return self.outer[O_POS_SP:O_POS_SP + 3].tolist()
+
+    @property
+    def vel_sp(self):
+        return self.outer[O_VEL_SP:O_VEL_SP + 3].tolist()
+
+    @property
+    def acc_sp(self):
+        return self.outer[O_ACC_SP:O_ACC_SP + 3].tolist()
 
     # --- entry point --------------------------------------------------------------------------------
     def wants_setpoint(self):
         """True when the next update runs the outer loops, the only ones that read the setpoint: the
         navigator need not run on the inner-loop-only cycles between (reference 7.6: guidance 50-100 Hz)."""
-        return self.cycle + 1 >= self.outer_div or self.mode == "idle" or self._dirty
+        return self.cycle + 1 >= self.outer_div or self.outer[O_MODE] == 0 or self._dirty
 
     def update(self, sp, est, dt):
         """One cycle (a sensor sample from the plant link): the Python part, then the inner loops."""
@@ -216,24 +298,48 @@ class HeliController:
         if self._dirty:
             self._load_params()
         kind = getattr(sp, "kind", None)
+        landed = self.outer[O_LANDED] != 0.0
         if kind not in ("ground", "trajectory", "land"):
-            if kind == "idle" or self.landed:
+            if kind == "idle" or landed:
                 self._idle(self.outputs)
                 return False
             sp, kind = _HOLD, "trajectory"         # no usable setpoint in flight: hold, never cut the motor
-        if kind == "ground" and not self.landed:
+        if kind == "ground" and not landed:
             sp, kind = _LAND, "land"               # 'ground' while airborne: come down, do not drop
-        if not est.attitude_ok and self.landed:
+        if not est.attitude_ok and landed:
             kind = "ground"
         kernels.heli_begin_cycle(self.inner_ptr, self.gains_ptr, dt)
         self.cycle += 1
-        if self.cycle >= self.outer_div or self.mode == "idle":
+        if self.cycle >= self.outer_div or self.outer[O_MODE] == 0:
             self.cycle = 0
             inner = self.inner
-            self._outer(sp, kind, est, float(inner[S_OUTER_DT]))
+            self._setpoint_numbers(sp, kind)
+            kernels.heli_outer(self.outer_ptr, self.inner_ptr, self.og_ptr, est.ptr, self.sp_ptr,
+                               float(inner[S_OUTER_DT]))
             inner[S_OUTER_DT] = 0.0
         self._inner_inputs()
         return True
+
+    def _setpoint_numbers(self, sp, kind):
+        """What the outer loops fly, sanitised: any axis may be None, NaN or junk (-> not given)."""
+        nan = math.nan
+        if kind == "land":
+            target, vel = _vector(sp.target_ned, nan), _vector(sp.target_velocity_ned, nan)
+            acc, yaw_rate = _ZERO3, 0.0
+            descent = _finite(getattr(sp, "descent_rate_m_s", None), self.land_speed)
+        elif kind == "trajectory":
+            target, vel, acc = _vector(sp.target_ned, nan), _vector(sp.velocity_ned, nan), _vector(sp.accel_ned, 0.0)
+            yaw_rate, descent = _finite(getattr(sp, "yaw_rate_rad_s", 0.0), 0.0), nan
+        else:
+            target = vel = _NAN3
+            acc, yaw_rate, descent = _ZERO3, 0.0, nan
+        override = self.attitude_setpoint_override
+        if override is None:
+            att = (0.0, 0.0, 0.0, 0.0)
+        else:
+            att = (1.0, _finite(override[0], 0.0), _finite(override[1], 0.0), _finite(override[2], nan))
+        self.sp[:] = (_KIND[kind], *target, *vel, *acc, _finite(getattr(sp, "yaw_rad", None), nan), yaw_rate,
+                      descent, *att, 0.0 if self.rate_setpoint_override is None else 1.0)
 
     def inner_cycles_left(self):
         """Cycles the inner loops may run, this one included, before the outer loops are due."""
@@ -248,261 +354,20 @@ class HeliController:
             self._recover()
 
     def _idle(self, out):
-        if self.mode != "idle":
-            if self.hover_learn == 2 and self.flying is False and hasattr(self.params, "set"):
+        if self.outer[O_MODE] != 0:
+            if self.hover_learn == 2 and not self.flying and hasattr(self.params, "set"):
                 value = round(min(max(self.hover_collective, 0.1), 0.9), 4)
                 if abs(value - self.p["H_COL_HOVER"]) > 1e-3:
                     self.params.set("H_COL_HOVER", value)
-            hover = self.hover_collective
             self.reset()
-            self.hover_collective = hover
         for i in range(5):
             out[i] = 0.0
         return out
 
-    # --- outer loops (H_OUTER_DIV) ------------------------------------------------------------------
-    def _outer(self, sp, kind, est, dt):
-        sat, inner = self.saturated, self.inner      # the inner loops' output limits, as of their last cycle
-        sat.roll, sat.pitch, sat.yaw = int(inner[S_SAT]), int(inner[S_SAT + 1]), int(inner[S_SAT + 2])
-        pos, vel = est.pos, est.vel
-        yaw = est.euler[2]
-        if self.ground_down is None:
-            self.ground_down = pos[2]
-        on_ground = kind == "ground" or not self.spooled or (kind == "land" and self.landed)
-        if on_ground:
-            self._ground(est)
-            return
-        self.mode = kind
-        if self.landed and self.flying:                    # was flying, touched down in a trajectory
-            self.flying = False
-        # ---- targets, sanitised: any axis may be None, NaN or missing -------------------------------
-        hold = self.hold_ned
-        if kind == "land":
-            tgt_n, tgt_e = _axis(sp.target_ned, 0), _axis(sp.target_ned, 1)
-            ff_n, ff_e = _axis(sp.target_velocity_ned, 0), _axis(sp.target_velocity_ned, 1)
-            surface = _axis(sp.target_ned, 2)
-            if surface is None:
-                surface = self.ground_down
-            rate = _finite(getattr(sp, "descent_rate_m_s", None), self.land_speed)
-            rate = min(max(rate, 0.05), self.vz_dn)
-            if surface - pos[2] < self.land_slow_alt:   # last metre: slow down for the touchdown
-                rate = min(rate, self.land_crawl)
-            tgt_d, ff_d = None, rate
-            acc_ff_n = acc_ff_e = acc_ff_d = 0.0
-            yaw_sp = _finite(getattr(sp, "yaw_rad", None), None)
-            yaw_rate_ff = 0.0
-        else:
-            target, velocity, accel = sp.target_ned, sp.velocity_ned, sp.accel_ned
-            tgt_n, tgt_e, tgt_d = _axis(target, 0), _axis(target, 1), _axis(target, 2)
-            ff_n, ff_e, ff_d = _axis(velocity, 0), _axis(velocity, 1), _axis(velocity, 2)
-            acc_ff_n, acc_ff_e, acc_ff_d = _axis(accel, 0) or 0.0, _axis(accel, 1) or 0.0, _axis(accel, 2) or 0.0
-            yaw_sp = _finite(getattr(sp, "yaw_rad", None), None)
-            yaw_rate_ff = _finite(getattr(sp, "yaw_rate_rad_s", 0.0), 0.0)
-        # An axis with neither position nor velocity holds the position where it lost both.
-        targets = [tgt_n, tgt_e, tgt_d]
-        vffs = [ff_n, ff_e, ff_d]
-        for i in (0, 1, 2):
-            if targets[i] is not None or vffs[i] is not None:
-                hold[i] = None
-            elif hold[i] is None:
-                hold[i] = pos[i]
-            if targets[i] is None and vffs[i] is None:
-                targets[i] = hold[i]
-        landed = self.landed
-        if landed:                                        # on the skids: nothing horizontal yet
-            targets[0] = targets[1] = None
-            vffs[0] = vffs[1] = 0.0
-            acc_ff_n = acc_ff_e = 0.0
-
-        # ---- vertical: altitude -> climb rate -> acceleration -> collective -------------------------
-        if targets[2] is not None:
-            vz_sp = self.k_z * (targets[2] - pos[2]) + (vffs[2] or 0.0)
-        else:
-            vz_sp = vffs[2] or 0.0
-        vz_sp = min(max(vz_sp, -self.vz_up), self.vz_dn)
-        zkp, zki, z_ilim = self.k_vz
-        vz_err = vz_sp - vel[2]
-        if not landed and not self.land_maybe:
-            if not ((sat.collective_high and vz_err < 0.0) or (sat.collective_low and vz_err > 0.0)):
-                self.vz_int = min(max(self.vz_int + zki * vz_err * dt, -z_ilim), z_ilim)
-        az_sp = zkp * vz_err + self.vz_int + acc_ff_d          # NED down acceleration
-        # ---- horizontal: position -> velocity -> acceleration -> lean angles ------------------------
-        vn_sp = (vffs[0] or 0.0) + (self.k_xy * (targets[0] - pos[0]) if targets[0] is not None else 0.0)
-        ve_sp = (vffs[1] or 0.0) + (self.k_xy * (targets[1] - pos[1]) if targets[1] is not None else 0.0)
-        speed = _sqrt(vn_sp * vn_sp + ve_sp * ve_sp)
-        if speed > self.vxy_max:
-            vn_sp *= self.vxy_max / speed
-            ve_sp *= self.vxy_max / speed
-        kp, ki, kd, i_lim = self.k_vxy
-        en, ee = vn_sp - vel[0], ve_sp - vel[1]
-        prev = self.vel_err_prev
-        vd = self.vel_d
-        if prev is not None and dt > 0.0:
-            a = dt / (dt + 1.0 / (2.0 * math.pi * 5.0))     # 5 Hz D filter, as ArduPilot's PSC D
-            vd[0] += a * ((en - prev[0]) / dt - vd[0])
-            vd[1] += a * ((ee - prev[1]) / dt - vd[1])
-        self.vel_err_prev = (en, ee)
-        freeze_xy = landed or self.land_maybe or sat.tilt or sat.collective_high or sat.roll or sat.pitch
-        vi = self.vel_int
-        if not freeze_xy:
-            vi[0] = min(max(vi[0] + ki * en * dt, -i_lim), i_lim)
-            vi[1] = min(max(vi[1] + ki * ee * dt, -i_lim), i_lim)
-        an_sp = kp * en + vi[0] + kd * vd[0] + acc_ff_n
-        ae_sp = kp * ee + vi[1] + kd * vd[1] + acc_ff_e
-        acc = _sqrt(an_sp * an_sp + ae_sp * ae_sp)
-        if acc > self.acc_hor_max:
-            an_sp *= self.acc_hor_max / acc
-            ae_sp *= self.acc_hor_max / acc
-        if landed or self.land_maybe:
-            an_sp = ae_sp = 0.0
-        # ---- heading ---------------------------------------------------------------------------------
-        if yaw_sp is None:
-            if self.hold_yaw is None:
-                self.hold_yaw = yaw
-            if yaw_rate_ff:
-                self.hold_yaw = _wrap(self.hold_yaw + yaw_rate_ff * dt)
-            yaw_sp = self.hold_yaw
-        else:
-            self.hold_yaw = None
-        if landed:
-            yaw_sp = yaw                                   # no pirouette on the skids
-            yaw_rate_ff = 0.0
-        # ---- acceleration -> lean angles (in the heading frame) and collective ----------------------
-        # The lean angles are resolved in the heading the helicopter HAS: resolved in the heading it
-        # is asked to turn to, the disc would push the wrong way for as long as the turn lasts.
-        cy, sy = _cos(yaw), _sin(yaw)
-        a_fwd = cy * an_sp + sy * ae_sp
-        a_rgt = -sy * an_sp + cy * ae_sp
-        lift = GRAVITY - az_sp                             # specific force the disc must give, up
-        if lift < 0.2 * GRAVITY:
-            lift = 0.2 * GRAVITY                           # never command a dive to get a push down
-        pitch = _atan(-a_fwd / lift)
-        roll = _atan(a_rgt * _cos(pitch) / lift)
-        tilt_max = self.tilt_max
-        tilt = _sqrt(roll * roll + pitch * pitch)
-        sat.tilt = tilt > tilt_max
-        if sat.tilt:
-            roll *= tilt_max / tilt
-            pitch *= tilt_max / tilt
-        hover = self.hover_collective
-        col_zero = self.col_zero
-        if landed or self.land_maybe:
-            # Take-off: the hover roll trim comes in with the thrust, so the disc is tilted right
-            # as the skids unload instead of the tail rotor dragging the helicopter left.
-            scale = min(max((self.collective - col_zero) / max(hover - col_zero, 0.05), 0.0), 1.0)
-        else:
-            scale = 1.0
-        roll += self.roll_trim * scale
-        override = self.attitude_setpoint_override
-        if override is not None:
-            r_o, p_o, y_o = _finite(override[0], 0.0), _finite(override[1], 0.0), _finite(override[2], yaw)
-            roll, pitch, yaw_sp = r_o, p_o, y_o
-            yaw_rate_ff = 0.0
-            vi[0] *= 1.0 - min(dt, 1.0)
-            vi[1] *= 1.0 - min(dt, 1.0)
-        inner[S_ATT_ROLL], inner[S_ATT_PITCH], inner[S_ATT_YAW] = roll, pitch, yaw_sp
-        inner[S_YAW_RATE_FF] = yaw_rate_ff
-        # Collective: linear thrust model about the hover point, boosted for the actual tilt.
-        qw, qx, qy, qz = est.q
-        cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)         # R33: body z vs vertical
-        if cos_tilt < 0.5:
-            cos_tilt = 0.5
-        col = col_zero + (hover - col_zero) * lift / (GRAVITY * cos_tilt)
-        col_min = self.col_min
-        if self.land_maybe:
-            # On the skids in a landing: let the collective down instead of waiting for the
-            # integrator; the climb integrator follows so a bounce resumes the loop smoothly.
-            col = min(self.collective_cmd - self.land_col_rate * dt, col)
-            col_min = self.col_land_min
-        col_lo, col_hi = col_min, self.col_max
-        sat.collective_low = col <= col_lo
-        sat.collective_high = col >= col_hi
-        col = col_lo if col < col_lo else (col_hi if col > col_hi else col)
-        if self.land_maybe:
-            # keep the integrator consistent with the let-down collective
-            lift_now = (col - col_zero) * GRAVITY * cos_tilt / max(hover - col_zero, 0.05)
-            self.vz_int = min(max(GRAVITY - lift_now - zkp * vz_err, -z_ilim), z_ilim)
-        self.collective_cmd = col
-        # ---- diagnostics -------------------------------------------------------------------------------
-        ps = self.pos_sp
-        ps[0], ps[1], ps[2] = targets[0] if targets[0] is not None else pos[0], \
-            targets[1] if targets[1] is not None else pos[1], targets[2] if targets[2] is not None else pos[2]
-        vs = self.vel_sp
-        vs[0], vs[1], vs[2] = vn_sp, ve_sp, vz_sp
-        ac = self.acc_sp
-        ac[0], ac[1], ac[2] = an_sp, ae_sp, az_sp
-        # ---- detectors: take-off, touchdown, hover learning -----------------------------------------
-        vz = vel[2]
-        if landed:
-            height = self.ground_down - pos[2]
-            if height > self.tkoff_hgt or (height > 0.5 * self.tkoff_hgt and vz < -0.3):
-                self.landed = False
-                self.flying = True
-                self.vz_int = min(max(-(self.collective - hover) * GRAVITY / max(hover - col_zero, 0.05), -z_ilim), z_ilim)
-        else:
-            # Skids on the ground in a landing: the descent had been established and has stopped
-            # although it is still commanded.
-            descending_cmd = vz_sp > 0.5 * self.land_crawl
-            slow = min(vz_sp, self.land_crawl)
-            if kind != "land" or not descending_cmd:
-                self.descent_time = 0.0
-            elif vz > 0.7 * slow:
-                self.descent_time += dt
-            if self.descent_time > 0.5 and vz < 0.5 * slow:
-                self.land_maybe = True
-            elif vz > 2.0 * self.land_vz or not descending_cmd:
-                self.land_maybe = False
-            thrust_frac = (self.collective - col_zero) / max(hover - col_zero, 0.05)
-            if abs(vz) < self.land_vz and thrust_frac < self.land_col_frac:
-                self.land_timer += dt
-                if self.land_timer >= self.land_det_t:
-                    self._touchdown(pos)
-            else:
-                self.land_timer = 0.0
-            if (self.hover_learn and not self.land_maybe and abs(vffs[2] or 0.0) < 0.05 and abs(vz) < 0.6
-                    and override is None and self.rate_setpoint_override is None):
-                roll_now, pitch_now = est.euler[0], est.euler[1]
-                if abs(roll_now - self.roll_trim) < 5 * DEG and abs(pitch_now) < 5 * DEG:
-                    learned = hover + dt / (dt + self.hover_tc) * (self.collective - hover)
-                    self.hover_collective = min(max(learned, 0.1), 0.9)
-
-    def _touchdown(self, pos):
-        self.landed = True
-        self.flying = False
-        self.land_maybe = False
-        self.land_timer = 0.0
-        self.ground_down = pos[2]
-        self.vz_int = 0.0
-        self.vel_int[0] = self.vel_int[1] = 0.0
-
-    def _ground(self, est):
-        """Armed on the ground: level skids, collective at the ground stop, integrators held."""
-        self.mode = "ground"
-        self.landed = True
-        self.flying = False
-        self.land_maybe = False
-        self.land_timer = 0.0
-        pos = est.pos
-        g = self.ground_down
-        self.ground_down = pos[2] if g is None else g + 0.05 * (pos[2] - g)   # follows a moving deck
-        self.hold_ned[0] = self.hold_ned[1] = self.hold_ned[2] = None
-        self.hold_yaw = None
-        self.vz_int = 0.0
-        self.vel_int[0] = self.vel_int[1] = 0.0
-        self.vel_err_prev = None
-        inner = self.inner
-        inner[S_ATT_ROLL], inner[S_ATT_PITCH], inner[S_ATT_YAW] = 0.0, 0.0, est.euler[2]
-        inner[S_YAW_RATE_FF] = 0.0
-        self.collective_cmd = self.col_land_min
-        sat = self.saturated
-        sat.tilt = sat.collective_high = False
-        sat.collective_low = True
-
-    # --- inner loops (every cycle) ------------------------------------------------------------------
     def _inner_inputs(self):
         """What the inner loops hold until the outer loops run again, besides the attitude targets."""
-        inner = self.inner
-        inner[S_ON_GROUND] = 1.0 if self.landed or self.land_maybe else 0.0
+        inner, o = self.inner, self.outer
+        inner[S_ON_GROUND] = 1.0 if o[O_LANDED] or o[O_LAND_MAYBE] else 0.0
         override = self.rate_setpoint_override
         if override is None:
             inner[S_OVERRIDE] = 0.0
@@ -514,8 +379,9 @@ class HeliController:
     def _recover(self):
         """A NaN reached an output (a NaN estimate or parameter): the compiled loop cleared its states
         (its output is 0); clear the outer loops' too."""
-        self.vel_int = [0.0, 0.0]
-        self.vel_err_prev = None
-        self.vel_d = [0.0, 0.0]
-        if not self.vz_int == self.vz_int:
-            self.vz_int = 0.0
+        o = self.outer
+        o[O_VEL_INT:O_VEL_INT + 2] = 0.0
+        o[O_VEL_ERR_PREV:O_VEL_ERR_PREV + 2] = math.nan
+        o[O_VEL_D:O_VEL_D + 2] = 0.0
+        if not o[O_VZ_INT] == o[O_VZ_INT]:
+            o[O_VZ_INT] = 0.0

@@ -105,5 +105,6 @@ HELI_PARAMS = list(COMMON_PARAMS) + [
     fparam("H_LAND_DET_T", 0.5, 0.1, 5, "land detector: conditions held this long [s]"),
     fparam("H_LAND_COL_RATE", 0.8, 0.05, 5, "collective let-down once on the ground in a landing [units/s]"),
     fparam("COM_DISARM_LAND", 2.0, 0, 60, "disarm this long after an automatic landing [s], 0 = never"),
-    iparam("H_OUTER_DIV", 4, 1, 16, "position/velocity/altitude loops run every Nth rate-loop cycle"),
+    iparam("H_OUTER_DIV", 8, 1, 16, "the navigator and the position/velocity/altitude loops run every Nth "
+           "rate-loop cycle (8: 50 Hz, reference 7.6: 50-100 Hz)"),
 ]

@@ -54,6 +54,7 @@ class RoverController:
         self.s_ptr, self.g_ptr = kernels.pointer(self.s), kernels.pointer(self.g)
         self.sp_ptr, self.out_ptr = kernels.pointer(self.sp), kernels.pointer(self.out)
         self.outputs = [0.0] * 16
+        self.cycle = 0                 # control cycles run (the navigator's cadence counts them)
         self.reset()
         self.load_gains()
         listeners = getattr(params, "listeners", None)
@@ -77,8 +78,18 @@ class RoverController:
     def along_track_m(self):
         return float(self.s[kernels.R_ALONG_TRACK])
 
+    @property
+    def nav_div(self):
+        return max(1, int(self.p["UGV_NAV_DIV"]))
+
     def wants_setpoint(self):
-        return True           # every loop runs every cycle (50 Hz)
+        """True when the next cycle is one the navigator runs in (every UGV_NAV_DIV cycles); the
+        loops fly its last setpoint in the cycles between."""
+        return self.cycle % self.nav_div == 0
+
+    def cycles_done(self, n):
+        """n cycles ran in the compiled loop (a hosted plant)."""
+        self.cycle += n
 
     def set_setpoint(self, sp):
         """The setpoint as the compiled loops read it (kernels.h RSP_*, in that order)."""
@@ -98,6 +109,7 @@ class RoverController:
         """One cycle (on the simulator link): the loops on this setpoint and estimate."""
         self.set_setpoint(sp)
         kernels.rover_control(self.s_ptr, self.g_ptr, est.ptr, self.sp_ptr, dt, self.out_ptr)
+        self.cycle += 1
         out = self.outputs
         out[0:4] = self.out.tolist()
         return out

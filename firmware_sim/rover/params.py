@@ -29,4 +29,6 @@ ROVER_PARAMS = [p for p in COMMON_PARAMS if p.name not in ("MPC_XY_CRUISE", "NAV
     fparam("UGV_THR_C", 1.52, 0, 50, "thrust curve constant [N]"),
     fparam("UGV_TOP_SPEED", 5.0, 0.5, 20, "speed at full throttle [m/s]"),
     iparam("UGV_REVERSIBLE", 0, 0, 1, "thrusters can reverse"),
+    iparam("UGV_NAV_DIV", 5, 1, 50, "the navigator runs every Nth 50 Hz control cycle (5: 10 Hz, as PX4's "
+           "navigator; the speed, heading and track loops run every cycle)"),
 ]
