@@ -30,7 +30,9 @@ vehicle's "plant" link). Step k runs simulated time from k * T to (k + 1) * T, T
     BATTERY_STATUS             volts, amps, remaining %, current_consumed = mAh used from full: at step 0
                                and once a simulated second
   and after the grant's last step
-    COMMAND_ACK MAV_CMD_USER_1 the steps are done: result_param2 = the last k
+    COMMAND_ACK MAV_CMD_USER_1 the steps are done: result_param2 = the last k; progress = 1 while a GCS
+                               client watches the vehicle (its telemetry would come in bursts of a
+                               batch: the world keeps batches short then), else 0
 
 A vehicle between two steps extrapolates the decks over the step (constant speed and yaw rate).
 Positions are float32 on the wire: well under a millimetre within kilometres of home.
@@ -185,6 +187,7 @@ class CosimSlot:
         self.on_ground = True
         self.ready = False              # HEARTBEAT received: it runs steps
         self.awaiting = False
+        self.watched = False            # a GCS client watches it (as of its last report)
         self.asked_at_wall = 0.0
         self.gone = False
         self._deck_framer = None
@@ -223,6 +226,7 @@ class CosimSlot:
                 extras = self._extras = {}
             elif msg_id == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
                 self.awaiting = False
+                self.watched = msg.progress == 1
             elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
                 if not self.ready:
                     self.ready = True

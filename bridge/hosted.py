@@ -72,6 +72,7 @@ class HostedPlant:
         self.plant = vehicles.make_plant(kind, seed, wind or vehicles.WindSpec())
         self.sensors = vehicles.make_sensors(self.frame, world_seed, index, noise)
         self.camera = vehicles.make_camera(kind, world_seed, index)
+        self.next_event_s = 0.0          # when events() next has something to do (simulated s)
         self.rate_hz = rate_hz or vehicles.DEFAULT_SENSOR_RATE_HZ[kind]
         self.period_us = cosim.step_us(self.rate_hz)
         self.period_s = 1.0 / self.rate_hz
@@ -169,10 +170,12 @@ class HostedPlant:
                           int(round(t[16] * 100)), 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0)
         self.report.append(batch + self.odometry.of_truth(time_us, t))
 
-    def finish(self, grant: Grant):
-        """The grant's steps are done: the report, then 'done'."""
+    def finish(self, grant: Grant, watched=False):
+        """The grant's steps are done: the report, then 'done' (and whether a GCS client watches
+        the vehicle, which keeps the world's batches short: bridge/cosim.py)."""
         self.report.append(self.packers.pack(mavlink.MAVLink_command_ack_message, cosim.COSIM_STEP,
-                                             mavlink.MAV_RESULT_ACCEPTED, 0, grant.index + grant.steps - 1, 0, 0))
+                                             mavlink.MAV_RESULT_ACCEPTED, 1 if watched else 0,
+                                             grant.index + grant.steps - 1, 0, 0))
         self.link.send(b"".join(self.report))
         self.report = []
 
@@ -181,11 +184,16 @@ class HostedPlant:
         """(HIL_GPS, LANDING_TARGET, BATTERY_STATUS) at now_us, None where nothing became due; None
         for all three when nothing is due at all (most cycles)."""
         now_s = now_us * 1e-6
+        if now_s + 1e-9 < self.next_event_s:
+            return None
         sensors, camera = self.sensors, self.camera
         gps_due = sensors.gps_due(now_s)
         camera_due = camera is not None and camera.due(now_s)
         battery_due = now_us % 1_000_000 == 0               # 1 Hz, as the world sends it
+        next_battery_s = float(now_us // 1_000_000 + 1)
         if not (gps_due or camera_due or battery_due):
+            self.next_event_s = min(sensors.gps_next_s(), camera.next_s_due() if camera else math.inf,
+                                    next_battery_s)
             return None
         truth = self.plant.truth
         gps = target = battery = None
@@ -201,6 +209,8 @@ class HostedPlant:
                 target = sensor_messages.message(sensor_messages.landing_target(seen, now_us))
         if battery_due:
             battery = sensor_messages.message(sensor_messages.battery_status(truth))
+        self.next_event_s = min(sensors.gps_next_s(), camera.next_s_due() if camera else math.inf,
+                                next_battery_s)
         return gps, target, battery
 
     # --- the truth, for SITL_EST_TRUTH -----------------------------------------------------------------

@@ -12,6 +12,7 @@ import sys
 import time
 
 REPLY_TIMEOUT_S = 60.0
+EXITS_EVERY_S = 0.02            # exit reports are looked for this often (wall time) at most
 
 
 class Launcher:
@@ -24,6 +25,7 @@ class Launcher:
         theirs.close()
         self.control = ours
         self.exits = {}                 # pid -> exit code of the children that ended
+        self.collected_at = -1.0
 
     def start(self, argv, fds=()):
         """A vehicle's autopilot, as `python -m firmware_sim ARGV`; fds are handed down ("{fd0}", ...)."""
@@ -52,7 +54,12 @@ class Launcher:
         return reply
 
     def collect_exits(self):
-        """File the exit reports waiting, without blocking."""
+        """File the exit reports waiting, without blocking; at most every EXITS_EVERY_S (the world
+        asks for every child at every step)."""
+        now = time.monotonic()
+        if now - self.collected_at < EXITS_EVERY_S:
+            return
+        self.collected_at = now
         while self._read(0.0) is not None:
             pass
 

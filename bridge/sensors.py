@@ -226,6 +226,11 @@ class SensorSuite:
         """Whether gps(now_s) has anything to do (a sample to take or a fix to deliver)."""
         return now_s + 1e-9 >= self.next_gps_s or bool(self.gps_queue) and self.gps_queue[0][0] <= now_s + 1e-9
 
+    def gps_next_s(self) -> float:
+        """When gps() next has something to do."""
+        queue = self.gps_queue
+        return min(self.next_gps_s, queue[0][0]) if queue else self.next_gps_s
+
     def gps(self, truth: TruthState, now_s: float):
         """A GPS fix that becomes available now (after its latency), or None between fixes."""
         n = self.noise
@@ -278,6 +283,11 @@ class LandingCamera:
     def due(self, now_s) -> bool:
         """Whether sample(now_s) has anything to do (a frame to take or a detection to deliver)."""
         return now_s + 1e-9 >= self.next_s or bool(self.queue) and self.queue[0][0] <= now_s + 1e-9
+
+    def next_s_due(self) -> float:
+        """When sample() next has something to do."""
+        queue = self.queue
+        return min(self.next_s, queue[0][0]) if queue else self.next_s
 
     def sample(self, truth: TruthState, pad_ned, now_s):
         """A detection that becomes available now, or None (pad_ned None: no pad anywhere near)."""

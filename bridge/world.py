@@ -34,14 +34,18 @@ PHYSICS_RATE_HZ = 400          # the world's fastest base step; each plant steps
 REPLY_TIMEOUT_S = 5.0   # wall time an autopilot may take to answer before it leaves lockstep
 DECK_RANGE_M = 50.0     # a helicopter is told of the decks within this distance
 DOCKED_HEIGHT_M = 0.3   # a helicopter this close to a deck's top, on it, with its motor off, charges
-# Hosted vehicles that share nothing (no helicopter near a deck) are granted up to BATCH_MAX
-# co-simulation steps at once, as many as BATCH_WALL_S of wall time holds at the speed-up: one
-# exchange for several steps. Each still reports its state at every step; nothing but the
-# exchange's cost changes (each vehicle runs the same cycles on the same inputs either way).
-BATCH_MAX = 10
-BATCH_WALL_S = 0.02
-BATCH_MARGIN_M = 10.0   # how far vehicles may close in during a batch (beyond DECK_RANGE_M)
-
+# Hosted vehicles that share nothing (no helicopter near a deck) are granted several co-simulation
+# steps at once: as many as BATCH_WALL_S of wall time holds at the speed-up (BATCH_WATCHED_WALL_S
+# while a GCS client watches one of them: its telemetry comes in a burst a batch), at most
+# BATCH_MAX, and no more than a helicopter and a UGV closing in at MAX_CLOSING_M_S take to come
+# within DECK_RANGE_M. One exchange for many steps: each vehicle runs the same cycles on the same
+# inputs either way, and an exchange costs far more than its bytes (each wake-up of a process finds
+# its caches cold: at --speedup 1 a step on its own costs about four batched ones).
+BATCH_MAX = 100
+BATCH_WALL_S = 1.0
+BATCH_WATCHED_WALL_S = 0.05
+MAX_CLOSING_M_S = 30.0  # a helicopter's and a UGV's speeds together, with room to spare
+GRID_CELL_M = DECK_RANGE_M   # UGVs are found by grid cell (World._rovers_near)
 
 @dataclass
 class VehicleSpec:
@@ -107,6 +111,8 @@ class World:
             self.slots.append(slot)
         self.simulated = [s for s in self.slots if not s.hosted]
         self.hosted = [s for s in self.slots if s.hosted]
+        self.rovers = [s for s in self.slots if s.spec.kind == "rover"]
+        self._rover_grid, self._rover_grid_step = None, -1
         # Decks first: a helicopter is placed at rest on whatever is below its spawn point.
         for slot in sorted(self.simulated, key=lambda s: isinstance(s.plant, HeliPlant)):
             spec = slot.spec
@@ -124,13 +130,38 @@ class World:
     def _deck_rows(self, exclude=None, near=None):
         """Deck rows (plantlib.h COOP_DECK_*) of the UGVs now, within DECK_RANGE_M of `near`."""
         rows = []
-        for slot in self.slots:
-            if slot.index == exclude or slot.spec.kind != "rover":
+        for slot in (self.rovers if near is None else self._rovers_near(near, DECK_RANGE_M)):
+            if slot.index == exclude:
                 continue
             row = self._deck_row_of(slot)
             if row is not None and (near is None or math.hypot(row[0] - near[0], row[1] - near[1]) < DECK_RANGE_M):
                 rows.append(row)
         return rows
+
+    def _rovers_near(self, pos, radius_m):
+        """The UGVs that may be within radius_m of pos (north, east), in vehicle order: those in
+        the grid cells the circle touches (a superset; callers measure). The grid of UGV positions
+        is built once a world step, so that many helicopters among many UGVs cost no N x M."""
+        if len(self.rovers) <= 8:
+            return self.rovers                      # a grid would cost more than it saves
+        grid = self._rover_grid
+        if grid is None or self._rover_grid_step != self.step_count:
+            grid = self._rover_grid = {}
+            self._rover_grid_step = self.step_count
+            for slot in self.rovers:
+                p = slot.truth.pos_ned_m
+                grid.setdefault((int(p[0] // GRID_CELL_M), int(p[1] // GRID_CELL_M)), []).append(slot)
+        reach = int(radius_m // GRID_CELL_M) + 1
+        i0, j0 = int(pos[0] // GRID_CELL_M), int(pos[1] // GRID_CELL_M)
+        found = []
+        for i in range(i0 - reach, i0 + reach + 1):
+            for j in range(j0 - reach, j0 + reach + 1):
+                cell = grid.get((i, j))
+                if cell:
+                    found.extend(cell)
+        if len(found) > 1:
+            found.sort(key=lambda slot: slot.index)
+        return found
 
     @staticmethod
     def _deck_row_of(slot):
@@ -228,8 +259,9 @@ class World:
             decks = b""
             charge = 0.0
             if slot.kind == "heli":
-                decks = b"".join(self._deck_frame(other, deck_frames) for other in self.slots
-                                 if other.spec.kind == "rover" and self._near(other, slot))
+                decks = b"".join(self._deck_frame(other, deck_frames)
+                                 for other in self._rovers_near(slot.truth.pos_ned_m, DECK_RANGE_M)
+                                 if self._near(other, slot))
                 if self._docked(slot.truth, slot.controls[4], slot.on_ground):
                     charge = CHARGER_POWER_W
             slot.grant(index, self.cosim_step_us, decks, charge, steps, every_step)
@@ -239,19 +271,28 @@ class World:
         if math.isinf(self.speedup):
             steps = BATCH_MAX
         else:
-            steps = min(BATCH_MAX, max(1, int(self.speedup * BATCH_WALL_S / (self.cosim_step_us * 1e-6))))
+            wall_s = BATCH_WATCHED_WALL_S if any(s.watched for s in self.hosted) else BATCH_WALL_S
+            steps = min(BATCH_MAX, max(1, int(self.speedup * wall_s / (self.cosim_step_us * 1e-6))))
         if max_steps is not None:
             steps = max(1, min(steps, max_steps))
-        if steps > 1 and self._sharing():
-            steps = 1
+        if steps > 1:
+            steps = min(steps, self._steps_apart())
         return steps
 
-    def _sharing(self) -> bool:
-        """Whether a helicopter is near enough a deck to touch it or see it within a batch."""
-        helis = [s.truth.pos_ned_m for s in self.slots if s.spec.kind == "heli"]
-        rovers = [s.truth.pos_ned_m for s in self.slots if s.spec.kind == "rover"]
-        reach = DECK_RANGE_M + BATCH_MARGIN_M
-        return any(math.hypot(h[0] - r[0], h[1] - r[1]) < reach for h in helis for r in rovers)
+    def _steps_apart(self) -> int:
+        """Co-simulation steps before any helicopter can come within DECK_RANGE_M of a UGV (1 when
+        one is already that near: it sees the deck, or lands on it, step by step)."""
+        step_s = self.cosim_step_us * 1e-6
+        horizon_m = DECK_RANGE_M + BATCH_MAX * MAX_CLOSING_M_S * step_s     # farther: BATCH_MAX anyway
+        nearest = horizon_m
+        for heli in self.slots:
+            if heli.spec.kind != "heli":
+                continue
+            h = heli.truth.pos_ned_m
+            for rover in self._rovers_near(h, horizon_m):
+                r = rover.truth.pos_ned_m
+                nearest = min(nearest, math.hypot(h[0] - r[0], h[1] - r[1]))
+        return max(1, min(BATCH_MAX, int((nearest - DECK_RANGE_M) / (MAX_CLOSING_M_S * step_s))))
 
     def _deck_frame(self, rover, cache):
         """A UGV's deck as ODOMETRY under its system id (encoded once a step)."""

@@ -30,6 +30,8 @@ from .streams import Telemetry
 C = mavlink
 STATUSTEXT_CHUNK = 50
 LISTENED_RECHECK_S = 0.05
+HOUSEKEEPING_BUSY_S = 0.05     # wall clock: plant (re)connection and loss, mission transfer retries
+HOUSEKEEPING_IDLE_S = 0.25     # ... and the 1 Hz HEARTBEAT floor, when nothing else waits on it
 BATTERY_FAULT_REMAINING = 0.12     # what an injected "wrong" battery monitor reports
 
 
@@ -90,6 +92,7 @@ class Autopilot:
         self.statustext_id = 0
         self.steps = 0
         self._listened, self._listened_at = False, -1.0
+        self.client_watching = False     # a GCS client listens (not only a recorder): see listened()
         self.recording = False           # a recorder's tap is attached (it listens to everything)
         self.plant = plant
         self.cycles = HostedCycles(self, plant) if getattr(plant, "hosted", False) else SimulatorCycles(self, plant)
@@ -119,7 +122,8 @@ class Autopilot:
         now = time.monotonic()
         if now - self._listened_at > LISTENED_RECHECK_S:
             self._listened_at = now
-            listened = self.recording or self.tcp.listened() or any(link.listened(now) for link in self.links)
+            self.client_watching = self.tcp.listened() or any(link.listened(now) for link in self.links)
+            listened = self.recording or self.client_watching
             if listened and not self._listened:
                 self.telemetry.next_any_due = 0.0           # the streams resume at the next tick
             self._listened = listened
@@ -279,8 +283,9 @@ class Autopilot:
 
     def _serve(self, peer, msg):
         """One GCS message. Whatever a message does wrong, the autopilot keeps flying and says so."""
-        if not self._listened:              # a client spoke: its answers and the streams go out now
-            self._listened, self._listened_at = True, time.monotonic()
+        if not self.client_watching:        # a client spoke: its answers and the streams go out now
+            self._listened = self.client_watching = True
+            self._listened_at = time.monotonic()
             self.telemetry.next_any_due = 0.0
         try:
             self.handle_gcs(peer, msg)
@@ -449,14 +454,19 @@ class Autopilot:
     def run(self):
         last_housekeeping = 0.0
         while self.running:
-            for fd, _ in self.poller.poll(50):
+            # Wake for a message, else for the housekeeping when it is due: often while something
+            # waits on the wall clock (a mission transfer, the plant coming back), else seldom.
+            busy = self.missions.transfer is not None or not self.state.plant_ok
+            every_s = HOUSEKEEPING_BUSY_S if busy else HOUSEKEEPING_IDLE_S
+            wait_ms = max(0.0, (last_housekeeping + every_s - time.monotonic()) * 1000.0)
+            for fd, _ in self.poller.poll(wait_ms):
                 on_readable = self.watched.get(fd)
                 if on_readable is None:
                     self.poller.unregister(fd)
                 else:
                     on_readable()
             now = time.monotonic()
-            if now - last_housekeeping > 0.05:
+            if now - last_housekeeping >= HOUSEKEEPING_BUSY_S:
                 last_housekeeping = now
                 self._check_plant()
                 self.missions.tick()

@@ -13,6 +13,7 @@ link it runs every cycle; with a hosted plant it runs where the outer loops are 
 helicopter, every 50 Hz cycle on the rover), the compiled loop running the cycles between.
 """
 import ctypes
+import math
 import time
 
 import numpy as np
@@ -142,17 +143,20 @@ class HostedCycles:
         while cycle < end:
             now_us = cycle * period_us
             dt = ap.cycle_start(now_us)
-            self._slow_sensors(now_us)
-            # A block stops at a step's end where the world wants that step's truth, else at the grant's.
+            # A block stops at a step's end where the world wants that step's truth, else at the grant's;
+            # and where a telemetry stream is due. Such a cut changes nothing else: the slower sensors
+            # and the outer layer run where a block begins, not where one is cut.
             step_left = (step_cycles - (cycle - grant.first_cycle) % step_cycles) if grant.every_step else end - cycle
+            limit = min(step_left, self._cycles_until(ap.telemetry.next_any_due, now_us, period_us))
             if self.block_left:
-                n, active, begun = min(self.block_left, step_left), self.block_active, False
+                n, active, begun = min(self.block_left, limit), self.block_active, False
                 self.block_left -= n
             else:
+                self._slow_sensors(now_us)
                 n, active = self._outer_layer(dt)
                 begun = active
-                if n > step_left:
-                    self.block_left, n = n - step_left, step_left
+                if n > limit:
+                    self.block_left, n = n - limit, limit
                     self.block_active = active
             self._run_compiled(now_us, n, active, begun)
             ap.last_sensor_t = (now_us + (n - 1) * period_us) * 1e-6
@@ -160,8 +164,16 @@ class HostedCycles:
             cycle += n
             if n == step_left:                       # (the last step's end when only it is reported)
                 plant.step_done(grant, cycle, self.controls, ap.state.armed)
-        plant.finish(grant)
+        plant.finish(grant, watched=ap.client_watching)
         ap.account_load(time.perf_counter() - started, grant.cycles * plant.period_s)
+
+    @staticmethod
+    def _cycles_until(due_s, now_us, period_us):
+        """Cycles from now_us until the first cycle that begins at or after due_s (at least 1)."""
+        if due_s == math.inf:
+            return 1 << 30
+        left = math.ceil((due_s * 1e6 - now_us) / period_us - 1e-6)
+        return left if left > 1 else 1
 
     def _slow_sensors(self, now_us):
         """GPS, landing camera, battery: what became due now, then the estimator's GPS part."""

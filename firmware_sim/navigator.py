@@ -61,6 +61,7 @@ class Navigator:
         self.manual = (0.0, 0.0)
         self.setpoint = Setpoint()
         self._ned_frame, self._ned_cache = None, {}      # mission coordinates already converted
+        self._item_ned_cache = {}                        # id(item) -> (item, frame, home, can_fly, NED)
         self._mode_steps = {"AUTO.MISSION": self._mission_step, "AUTO.LOITER": self._hold_step,
                             "AUTO.RTL": self._rtl_step, "AUTO.TAKEOFF": self._takeoff_step,
                             "AUTO.LAND": self._land_step, "AUTO.PRECLAND": self._precland_step,
@@ -381,10 +382,24 @@ class Navigator:
     def _item_ned(self, item):
         """NED of a mission item; "here" for 0/0 coordinates; altitude relative to home if framed so."""
         frame = self.est.frame
+        if not item.is_global or frame is None:
+            return tuple(self.est.pos)
+        if item.x == 0 and item.y == 0:
+            return self._item_ned_at(item, frame)
+        home, can_fly = self.state.home, self.guide.can_fly
+        cached = self._item_ned_cache.get(id(item))        # asked every step for the item being flown
+        if cached is not None and cached[0] is item and cached[1] is frame and cached[2] is home \
+                and cached[3] == can_fly:
+            return cached[4]
+        if len(self._item_ned_cache) > 16:
+            self._item_ned_cache.clear()
+        ned = self._item_ned_at(item, frame)
+        self._item_ned_cache[id(item)] = (item, frame, home, can_fly, ned)
+        return ned
+
+    def _item_ned_at(self, item, frame):
         home = self.state.home
         here = tuple(self.est.pos)
-        if not item.is_global or frame is None:
-            return here
         if not self.guide.can_fly:
             alt_down = 0.0
         elif item.relative_alt and home:

@@ -154,7 +154,9 @@ def test_every_gcs_packet_is_recorded_once_per_link(live_run):
 def test_tcp_link_frames_are_whole_in_both_directions(live_run):
     d, sysid = live_run["dir"], live_run["sysid"]
     path = os.path.join(d, f"vehicle{sysid}-tcp.tlog")
-    assert tlog_frames(path, sysid, "in") == live_run["tcp_sent"], \
+    recorded, sent = tlog_frames(path, sysid, "in"), live_run["tcp_sent"]
+    # (the last one may have been on its way as the run ended, unread)
+    assert len(recorded) >= len(sent) - 1 and recorded == sent[:len(recorded)], \
         "heartbeats sent in two TCP segments each must be recorded as whole frames"
     received = FrameSplitter().feed(live_run["tcp_received"])
     out = tlog_frames(path, sysid, "out")
@@ -200,14 +202,18 @@ def test_sim_time_stamps_follow_the_plant_link(live_run):
     """A recorded grant of co-simulation steps is stamped with the simulated time its first step
     starts; a report of steps with the time they ran up to, and it holds every step's truth."""
     rec = open_recording(live_run["dir"])
-    grants = list(rec.messages(link="plant", types="COMMAND_INT", start_s=10, end_s=12))
-    assert len(grants) >= 10
+    grants = list(rec.messages(link="plant", types="COMMAND_INT", start_s=8, end_s=14))
+    assert len(grants) >= 3
     assert all(abs(m.sim_time_s - m.msg.x * m.msg.y * 1e-6) < 1e-6 for m in grants)
+    grant_ends = [(m.msg.x + m.msg.param2) * m.msg.y * 1e-6 for m in grants]
     reports = [m for m in rec.messages(link="plant", types="ODOMETRY", start_s=10, end_s=12)
                if m.msg.get_srcSystem() == live_run["sysid"]]
     steps = sorted(m.msg.time_usec for m in reports)
     assert len(steps) >= 90 and all(b - a == 20000 for a, b in zip(steps, steps[1:]))     # 50 Hz, every step
-    assert all(0 <= m.sim_time_s - m.msg.time_usec * 1e-6 < 0.2 + 1e-6 for m in reports)
+    # Each report is stamped with the end of the grant it belongs to, at or after its own step.
+    for m in reports:
+        assert m.sim_time_s >= m.msg.time_usec * 1e-6 - 1e-6
+        assert min(abs(m.sim_time_s - end) for end in grant_ends) < 1e-6
     truth = list(rec.truth(start_s=10, end_s=12))
     assert len(truth) == 101 and truth[-1].t_s == pytest.approx(12.0)
 

@@ -92,6 +92,11 @@ def _vector(vec, missing):
     """A setpoint vector as three finite floats, each component not given -> missing."""
     if vec is None:
         return (missing, missing, missing)
+    if type(vec) is tuple and len(vec) == 3:        # the navigator's own: three plain floats, checked quickly
+        a, b, c = vec
+        if type(a) is float and type(b) is float and type(c) is float and \
+                -1e9 < a < 1e9 and -1e9 < b < 1e9 and -1e9 < c < 1e9:
+            return vec
     out = []
     for i in range(3):
         try:
@@ -370,8 +375,9 @@ class HeliController:
         inner[S_ON_GROUND] = 1.0 if o[O_LANDED] or o[O_LAND_MAYBE] else 0.0
         override = self.rate_setpoint_override
         if override is None:
-            inner[S_OVERRIDE] = 0.0
-            inner[S_OVERRIDE_P:S_OVERRIDE_P + 3] = 0.0
+            if inner[S_OVERRIDE]:
+                inner[S_OVERRIDE] = 0.0
+                inner[S_OVERRIDE_P:S_OVERRIDE_P + 3] = 0.0
         else:
             inner[S_OVERRIDE] = 1.0
             inner[S_OVERRIDE_P:S_OVERRIDE_P + 3] = [_finite(override[i], 0.0) for i in range(3)]

@@ -11,7 +11,7 @@ import importlib
 import pkgutil
 import sys
 
-ORDER = ("rover", "heli", "coop", "recording", "xplane")
+ORDER = ("speed", "rover", "heli", "coop", "recording", "xplane")
 
 
 def groups():

@@ -7,7 +7,6 @@ Also the speed of that closed loop against the plant alone, and the cost of one 
 import copy
 import dataclasses
 import math
-import os
 import statistics
 import time
 
@@ -189,61 +188,5 @@ def run(quick=False):
           f"(closed loop / plant alone = {closed / alone:.2f})")
     print(f"  {'HeliController.update()':<44} {update_us:6.1f} us per call at 400 Hz "
           f"(in the hover runs {statistics.mean(col('update_us')):.1f} us); budget ~40 us")
-    print(f"  ({len(seeds)} seeds flown in {wall:.0f} s wall)")
-    failures += stack_rtf(quick)
+    print(f"  ({len(seeds)} seeds flown in {wall:.0f} s wall; the whole stack's speed: the speed group)")
     return failures
-
-
-def stack_rtf(quick):
-    """The whole stack at --speedup max: world process + autopilot process over the plant link at
-    400 Hz, a takeoff, a hover and a landing; with a profile of both processes."""
-    import tempfile
-
-    from geodesy import LocalFrame
-    from missions.formats import Plan, PlanItem, write_plan
-
-    from .harness import Run, in_process_cycle_us, median_of_three, plant_link_floor_us, top_functions
-    home = (39.6766, -104.9619, 1640.0)
-    lat, lon, _ = LocalFrame(*home).to_geodetic(0.0, 0.0, 0.0)
-    plan = Plan(items=[PlanItem(22, 3, [0, 0, 0, math.nan, lat, lon, 5.0]),
-                       PlanItem(19, 3, [60.0, 0, 0, math.nan, lat, lon, 5.0]),
-                       PlanItem(21, 3, [0, 0, 0, math.nan, lat, lon, 0.0])], home=home)
-    path = os.path.join(tempfile.mkdtemp(prefix="bench-heli-"), "hover.plan")
-    write_plan(path, plan)
-    sim_s = 30 if quick else 60
-    run, runs = median_of_three(lambda: Run(path, seed=0, kind="heli", offset=42, sample_every_steps=40), sim_s)
-    rtf_wall = sim_s / run.wall_s
-    rtf_cpu = sim_s / (run.world_cpu_s + run.autopilot_cpu_s)
-    flew = max(-d for _, _, _, d in run.samples) > 3.0
-    two = Run(path, seed=0, kind="heli", offset=42, one_core=False, sample_every_steps=40).run(sim_s)
-    two.close()
-    ok = rtf_wall >= 20 and flew
-    print(f"  whole stack at --speedup max, loops and plant link at 400 Hz ({sim_s} s: takeoff, hover, land; "
-          f"target >= 20x on one core)")
-    print(f"  {'simulated s per wall s, one core':<44} {rtf_wall:6.1f} x   {verdict(ok)}{'' if flew else ' (did not fly)'}"
-          f"  (median of {', '.join(f'{sim_s / r.wall_s:.1f}' for r in runs)})")
-    stolen = statistics.median(r.steal_s / r.wall_s for r in runs)
-    print(f"  {'  the hypervisor took (steal, median)':<44} {100 * stolen:6.1f} %  of the core's wall time "
-          f"(without it: {sim_s / (run.wall_s - run.steal_s):.1f} x)")
-    print(f"  {'simulated s per CPU s':<44} {rtf_cpu:6.1f} x   (world {run.world_cpu_s:.2f} s, "
-          f"autopilot {run.autopilot_cpu_s:.2f} s: {1e6 * run.world_cpu_s / (sim_s * 400):.0f} + "
-          f"{1e6 * run.autopilot_cpu_s / (sim_s * 400):.0f} us per 400 Hz cycle)")
-    print(f"  {'simulated s per wall s, kernel placement':<44} {sim_s / two.wall_s:6.1f} x   (two cores: "
-          "each hand-over wakes the other core)")
-    floor_us = plant_link_floor_us()
-    cycle_us = 1e6 * run.wall_s / (sim_s * 400)
-    print(f"  {'baseline: bare plant-link exchange':<44} {floor_us:6.1f} us  (two processes, one core, no work: "
-          f"at most {1e6 / (400 * floor_us):.0f}x); a stack cycle takes {cycle_us:.0f} us = {cycle_us / floor_us:.1f} of them")
-    alone_us = statistics.median(in_process_cycle_us(path, "heli", sim_s / 3) for _ in range(3))
-    print(f"  {'the same cycle in one process (median of 3)':<44} {alone_us:6.1f} us  (world and autopilot "
-          f"interleaved in one thread, same sockets: {1e6 / (400 * alone_us):.1f}x); the stack's cycle less this, "
-          f"the cost of the two processes' turns: {cycle_us - alone_us:.0f} us")
-    prof = Run(path, seed=0, kind="heli", offset=43, profile=True).run(15, profile=True)
-    prof.close()
-    print("  profile, world process (tottime, top 6):")
-    for text in top_functions(prof.world_profile, 6):
-        print("    " + text)
-    print("  profile, autopilot process (tottime, top 6):")
-    for text in top_functions(prof.fw_profile, 6):
-        print("    " + text)
-    return int(not ok)

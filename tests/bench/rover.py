@@ -6,13 +6,11 @@ import statistics
 import tempfile
 import time
 
-from bridge.plants.ugv import UgvPlant
-from bridge.sensors import SensorNoise, SensorSuite
 from geodesy import LocalFrame
 from missions.formats import Plan, PlanItem, write_plan
 from pymavlink.dialects.v20 import common as mavlink
 
-from .harness import Run, median_of_three, top_functions
+from .harness import Run
 
 NAME = "rover"
 HOME = (39.6766, -104.9619, 1640.0)
@@ -126,59 +124,9 @@ def bench_speed_step(tmp):
     return int(not ok)
 
 
-def plant_only_rtf(seconds=60.0):
-    """Baseline: the UGV plant and its sensor models alone, no MAVLink and no autopilot."""
-    plant, sensors = UgvPlant(), SensorSuite(LocalFrame(*HOME), seed=0, noise=SensorNoise())
-    dt = 1.0 / plant.rate_hz
-    t0 = time.perf_counter()
-    t = 0.0
-    for k in range(int(seconds * plant.rate_hz)):
-        plant.step([0.6, 0.6, 0.5, 0.5], dt)
-        t += dt
-        if k % 4 == 0:
-            sensors.imu(plant.truth, 0.02)
-            sensors.gps(plant.truth, t)
-    return seconds / (time.perf_counter() - t0)
-
-
-def bench_realtime(tmp, quick):
-    plan = write_course(os.path.join(tmp, "course9.plan"), COURSE_NE)
-    sim_s = 40 if quick else 80
-    baseline = plant_only_rtf()
-    run, runs = median_of_three(lambda: Run(plan, seed=0), sim_s)
-    rtf_wall = sim_s / run.wall_s
-    rtf_cpu = sim_s / (run.world_cpu_s + run.autopilot_cpu_s)
-    spread = ", ".join(f"{sim_s / r.wall_s:.1f}" for r in runs)
-    two = Run(plan, seed=0, one_core=False).run(sim_s)
-    two.close()
-    ok = rtf_wall >= 50
-    print(f"\n[rover] real-time factor, one UGV at --speedup max ({sim_s} s simulated; target >= 50x on one core)")
-    print(f"  {rtf_wall:6.1f} x  simulated s per wall s, world and autopilot on core {run.core} "
-          f"(median of {spread})   {verdict(ok)}")
-    stolen = statistics.median(r.steal_s / r.wall_s for r in runs)
-    print(f"  {100 * stolen:6.1f} %  of the core's wall time taken by the hypervisor (steal, median; "
-          f"without it: {sim_s / (run.wall_s - run.steal_s):.1f} x)")
-    print(f"  {rtf_cpu:6.1f} x  simulated s per CPU s (world {run.world_cpu_s:.2f} s + autopilot "
-          f"{run.autopilot_cpu_s:.2f} s)")
-    print(f"  {sim_s / two.wall_s:6.1f} x  simulated s per wall s left to the kernel on two cores "
-          f"({sim_s / (two.world_cpu_s + two.autopilot_cpu_s):.1f} x per CPU s: each hand-over wakes the other core)")
-    print(f"  baseline in this run: plant + sensors alone {baseline:.0f} x; full stack / baseline = "
-          f"{rtf_wall / baseline:.3f}")
-    prof = Run(plan, seed=0, profile=True, offset=41).run(20, profile=True)
-    prof.close()
-    print("  profile, world process (tottime, top 8):")
-    for line in top_functions(prof.world_profile):
-        print("    " + line)
-    print("  profile, autopilot process (tottime, top 8):")
-    for line in top_functions(prof.fw_profile):
-        print("    " + line)
-    return int(not ok)
-
-
 def run(quick=False):
     tmp = tempfile.mkdtemp(prefix="bench-rover-")
     seeds = [0, 1] if quick else [0, 1, 2, 3, 4]
     failures = bench_cross_track(tmp, seeds)
     failures += bench_speed_step(tmp)
-    failures += bench_realtime(tmp, quick)
-    return failures
+    return failures                       # the whole stack's speed: the speed group

@@ -3,7 +3,7 @@ figure on this machine as a fixed reference line, and the previous design (`--pl
 the world steps the plant and hands the autopilot a MAVLink message every cycle) measured in this
 same run. Every figure is a whole `python -m bridge up` as a user runs it, measured from outside:
 
-  real-time factor  one vehicle flying a mission at --speedup max, on one core (bridge up's choice),
+  real-time factor  one vehicle flying a mission (all the run) at --speedup max, on one core (bridge up's choice),
                     median of three, hosted and previous design interleaved A B A B A B
   CPU per vehicle   four vehicles on missions at --speedup 1: the CPU of every process of the stack
                     (world, fork server, autopilots) over a 20 s window, per vehicle, % of one core
@@ -39,16 +39,17 @@ def verdict(ok):
 
 
 # --- missions -------------------------------------------------------------------------------------
-def mission_files(tmp, kinds):
+def mission_files(tmp, kinds, laps=1):
     """One plan per vehicle from its spawn point: a helicopter takes off to 8 m, flies a 25 m square
-    at 5 m/s and lands; a rover drives a 25 m square at 3 m/s."""
+    at 5 m/s `laps` times and lands; a rover drives the square at 3 m/s `laps` times. (A lap takes
+    the helicopter about 25 s and the rover about 35 s: the speed figures fly for the whole run.)"""
     frame = LocalFrame(*DEFAULT_HOME)
     paths = []
     for i, (kind, spawn) in enumerate(zip(kinds, spawn_points(kinds))):
         def at(dn, de, alt):
             lat, lon, _ = frame.to_geodetic(spawn[0] + dn, spawn[1] + de, 0.0)
             return [0, 0, 0, math.nan, lat, lon, alt]
-        square = [(25.0, 0.0), (25.0, 25.0), (0.0, 25.0), (0.0, 0.0)]
+        square = [(25.0, 0.0), (25.0, 25.0), (0.0, 25.0), (0.0, 0.0)] * laps
         if kind == "heli":
             items = [PlanItem(NAV_TAKEOFF, 3, at(0, 0, 8.0))] + [PlanItem(NAV_WAYPOINT, 3, at(n, e, 8.0))
                                                                 for n, e in square] + [PlanItem(NAV_LAND, 3, at(0, 0, 0))]
@@ -56,10 +57,15 @@ def mission_files(tmp, kinds):
         else:
             plan = Plan(items=[PlanItem(NAV_WAYPOINT, 3, at(n, e, 0.0)) for n, e in square], home=DEFAULT_HOME,
                         cruise_speed_m_s=3.0)
-        path = os.path.join(tmp, f"{kind}-{i}.plan")
+        path = os.path.join(tmp, f"{kind}-{i}-x{laps}.plan")
         write_plan(path, plan)
         paths.append(path)
     return paths
+
+
+def laps_for(kind, sim_s):
+    """Laps of the square that keep a vehicle on its mission for sim_s."""
+    return int(sim_s / (25.0 if kind == "heli" else 35.0)) + 1
 
 
 # --- one stack, measured from outside --------------------------------------------------------------
@@ -153,7 +159,7 @@ class Stack:
 
 
 def max_speed_rtf(tmp, kind, plant_link, offset, sim_s):
-    plan = mission_files(tmp, [kind])
+    plan = mission_files(tmp, [kind], laps_for(kind, sim_s))
     stack = Stack(tmp, [kind], "max", sim_s, offset, plant_link, plan)
     stack.wait_up()
     return stack.finish()
@@ -162,7 +168,8 @@ def max_speed_rtf(tmp, kind, plant_link, offset, sim_s):
 def cpu_per_vehicle(tmp, kind, plant_link, offset, n=4, window_s=20.0):
     """% of one core per vehicle at --speedup 1, the world's share included."""
     kinds = [kind] * n
-    stack = Stack(tmp, kinds, 1, window_s + 12, offset, plant_link, mission_files(tmp, kinds))
+    stack = Stack(tmp, kinds, 1, window_s + 12, offset, plant_link,
+                  mission_files(tmp, kinds, laps_for(kind, window_s + 12)))
     if stack.wait_up() is None:
         stack.finish()
         return None
@@ -177,7 +184,7 @@ def cpu_per_vehicle(tmp, kind, plant_link, offset, n=4, window_s=20.0):
 
 def held_at_real_time(tmp, kinds, plant_link, offset, sim_s=60.0, measure_memory=False):
     """(real-time factor, start-up s, memory figures or None) of a stack of these vehicles at 1x."""
-    stack = Stack(tmp, kinds, 1, sim_s, offset, plant_link, mission_files(tmp, kinds))
+    stack = Stack(tmp, kinds, 1, sim_s, offset, plant_link, mission_files(tmp, kinds, laps_for(kinds[0], sim_s)))
     up = stack.wait_up(timeout=240)
     memory = None
     if up is not None and measure_memory:
@@ -198,7 +205,7 @@ def several_stacks_held(tmp, kind, stacks, per_stack, offset0, sim_s=60.0):
         offset = offset0 + k * (per_stack + 1)
         sub = os.path.join(tmp, f"stack{k}")
         os.makedirs(sub, exist_ok=True)
-        running.append(Stack(sub, kinds, 1, sim_s, offset, "hosted", mission_files(sub, kinds)))
+        running.append(Stack(sub, kinds, 1, sim_s, offset, "hosted", mission_files(sub, kinds, laps_for(kind, sim_s))))
     for stack in running:
         stack.wait_up(timeout=240)
     return [stack.finish() for stack in running]
@@ -212,14 +219,15 @@ def fmt(value, spec="{:.1f}"):
 def run(quick=False):
     tmp = tempfile.mkdtemp(prefix="bench-speed-")
     sim_s = 30 if quick else 60
+    rtf_sim_s = 60 if quick else 120
     failures = 0
-    print("\n[speed] one vehicle on a mission at --speedup max, on one core (median of 3; hosted and the "
-          "previous design interleaved)")
+    print(f"\n[speed] one vehicle flying a mission for {rtf_sim_s} s at --speedup max, on one core (median of 3; "
+          "hosted and the previous design interleaved)")
     for kind, target, ref in (("heli", 100.0, ARDUPILOT["heli_rtf"]), ("rover", 250.0, ARDUPILOT["rover_rtf"])):
         hosted, linked = [], []
         for k in range(3):
-            hosted.append(max_speed_rtf(tmp, kind, "hosted", 120 + 2 * k, sim_s))
-            linked.append(max_speed_rtf(tmp, kind, "mavlink", 121 + 2 * k, sim_s))
+            hosted.append(max_speed_rtf(tmp, kind, "hosted", 120 + 2 * k, rtf_sim_s))
+            linked.append(max_speed_rtf(tmp, kind, "mavlink", 121 + 2 * k, rtf_sim_s))
         h = statistics.median(x or 0.0 for x in hosted)
         m = statistics.median(x or 0.0 for x in linked)
         ok = h >= target
