@@ -4,8 +4,10 @@ builders serving MAV_CMD_REQUEST_MESSAGE.
 Rates run on simulated time; HEARTBEAT also has a wall-clock floor of 1 Hz so that a client never
 sees the vehicle vanish while the world is paused or slower than real time. At a large speed-up a
 10 Hz stream would reach a client at hundreds of Hz of wall time, which no GCS can use: each default
-stream is also capped at MAX_WALL_RATE_HZ of wall time (a rate a client set explicitly is honoured in
-simulated time). Telemetry never feeds back into the simulation, so the cap keeps runs deterministic.
+stream is also capped at MAX_WALL_RATE_HZ of wall time on average (a rate a client set explicitly is
+honoured in simulated time). The cap is a token bucket holding WALL_BURST_S of that rate: the world
+runs unwatched vehicles a batch of steps at a time, and a batch's messages come out together without
+being thinned. Telemetry never feeds back into the simulation, so the cap keeps runs deterministic.
 """
 import math
 import time
@@ -26,6 +28,7 @@ CAPABILITIES = (C.MAV_PROTOCOL_CAPABILITY_MISSION_INT | C.MAV_PROTOCOL_CAPABILIT
                 C.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT |
                 C.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | C.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 MAX_WALL_RATE_HZ = 50.0
+WALL_BURST_S = 2.0                    # the bucket: a second's batch of steps at 2x passes whole
 FLIGHT_SW_VERSION = 0x010F00FF        # reported as PX4 1.15.0 release: QGC's PX4 plugin needs >= 1.4.1
 
 DEFAULT_RATES_HZ = {
@@ -52,7 +55,7 @@ class Telemetry:
         self.next_due = {mid: 0.0 for mid in self.intervals_s}
         self.last_heartbeat_wall = -math.inf
         self.next_any_due = 0.0
-        self.last_sent_wall = {}
+        self.tokens = {}                 # msg id -> (messages the wall-clock cap allows now, at wall time)
         self.client_set = set()          # streams whose rate a client chose: no wall-clock cap
         self.builders = {
             C.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
@@ -110,10 +113,8 @@ class Telemetry:
         for mid, interval in self.intervals_s.items():
             if now + 1e-9 >= self.next_due.get(mid, 0.0):
                 self.next_due[mid] = max(self.next_due.get(mid, 0.0) + interval, now)
-                if mid not in self.client_set and \
-                        wall - self.last_sent_wall.get(mid, -math.inf) < 1.0 / MAX_WALL_RATE_HZ:
+                if mid not in self.client_set and not self._within_wall_cap(mid, wall):
                     continue
-                self.last_sent_wall[mid] = wall
                 msg = self.builders[mid]()
                 if msg is not None:
                     self.ap.broadcast(msg)
@@ -129,10 +130,19 @@ class Telemetry:
             return
         if now + 1e-9 >= self.next_due.get(hb, 0.0):
             self.next_due[hb] = max(self.next_due.get(hb, 0.0) + interval, now)
-            if wall - self.last_sent_wall.get(hb, -math.inf) >= 1.0 / MAX_WALL_RATE_HZ:
-                self.last_sent_wall[hb] = wall
+            if self._within_wall_cap(hb, wall):
                 self.ap.broadcast(self.heartbeat())
         self.next_any_due = self.next_due[hb]
+
+    def _within_wall_cap(self, msg_id, wall):
+        """Take a token of the stream's wall-clock bucket, if it has one (see the module's doc)."""
+        tokens, at = self.tokens.get(msg_id, (WALL_BURST_S * MAX_WALL_RATE_HZ, wall))
+        tokens = min(WALL_BURST_S * MAX_WALL_RATE_HZ, tokens + (wall - at) * MAX_WALL_RATE_HZ)
+        if tokens < 1.0:
+            self.tokens[msg_id] = (tokens, wall)
+            return False
+        self.tokens[msg_id] = (tokens - 1.0, wall)
+        return True
 
     def heartbeat_floor(self):
         """1 Hz of wall time at least: HEARTBEAT, and SYS_STATUS too while the simulator is away (the

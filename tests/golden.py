@@ -8,8 +8,8 @@ against, and parse with pymavlink.
 The scenario: the rover mission of `make demo` (missions/ugv_course9.plan) preloaded and started by
 the autopilot itself (--autostart, no GCS in the loop, so the run is a pure function of the seed),
 70 s of simulated time, seed 3. Recorded: the GCS link (both directions) and the ground truth at
-10 Hz, at --speedup 2: far from the autopilot's 50 Hz wall-clock cap on streams even when the world
-catches up after a stall, so every stream runs at its simulated-time rate. Kept:
+10 Hz, at --speedup 2: well within the autopilot's wall-clock cap on streams (50 Hz on average, in
+bursts as large as a batch of steps), so every stream runs at its simulated-time rate. Kept:
 vehicle1-gcs.tlog, run.json, and run.mcap with the ground-truth channels; about 270 kB in all.
 """
 import argparse

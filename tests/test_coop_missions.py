@@ -15,10 +15,11 @@ from tests.conftest import ROOT
 from tests.test_records_stack import mavlogdump_count
 
 
-def fly(tmp_path, name, offset, record=False):
-    run_dir = os.path.join(tmp_path, name)
+def fly(tmp_path, name, offset, record=False, plant_link="hosted"):
+    run_dir = os.path.join(tmp_path, f"{name}-{plant_link}")
     cmd = [sys.executable, "-m", "gcs", "fly", os.path.join(ROOT, "missions", f"{name}.json"), "--run-dir", run_dir,
-           "--instance-offset", str(offset), "--gcs-port", str(15000 + offset), "--timeout", "600"]
+           "--instance-offset", str(offset), "--gcs-port", str(15000 + offset), "--timeout", "600",
+           "--plant-link", plant_link]
     if not record:
         cmd.append("--no-record")
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=700)
@@ -51,7 +52,7 @@ def events(summary, name):
 
 def test_cell_tower_mission(tmp_path):
     summary, tracks, out = fly(str(tmp_path), "cell_tower", 51, record=True)
-    check_recording(os.path.join(str(tmp_path), "cell_tower"), [51 + 1, 51 + 2])
+    check_recording(os.path.join(str(tmp_path), "cell_tower-hosted"), [51 + 1, 51 + 2])
     assert [e["tower"] for e in events(summary, "inspected")] == ["tower1", "tower2"]
     landings = events(summary, "landed on deck")
     assert len(landings) == 2, out
@@ -81,13 +82,19 @@ def test_chemical_leak_mission(tmp_path):
 
 
 def test_land_on_moving_platform(tmp_path):
-    summary, tracks, out = fly(str(tmp_path), "moving_landing", 53)
-    assert len(events(summary, "landed on deck")) == 1, out
-    assert summary["landing_errors_truth_m"][0] <= 0.4, summary["landing_errors_truth_m"]
-    touchdown = events(summary, "landed on deck")[0]["t_s"]
-    before = at_time(tracks[0], touchdown - 2.0)
-    at = at_time(tracks[0], touchdown)
-    assert math.hypot(at[1] - before[1], at[2] - before[2]) > 1.0, "the UGV was not moving at touchdown"
+    """On the moving deck, co-simulated (the plants in the autopilots, the deck exchanged at 50 Hz)
+    as accurately as with the world stepping every plant and the PX4 simulator link at 400 Hz."""
+    errors = {}
+    for link, offset in (("hosted", 53), ("mavlink", 54)):
+        summary, tracks, out = fly(str(tmp_path), "moving_landing", offset, plant_link=link)
+        assert len(events(summary, "landed on deck")) == 1, out
+        errors[link] = summary["landing_errors_truth_m"][0]
+        touchdown = events(summary, "landed on deck")[0]["t_s"]
+        before = at_time(tracks[0], touchdown - 2.0)
+        at = at_time(tracks[0], touchdown)
+        assert math.hypot(at[1] - before[1], at[2] - before[2]) > 1.0, f"{link}: the UGV was not moving at touchdown"
+    assert errors["hosted"] <= 0.4 and errors["mavlink"] <= 0.4, errors
+    assert errors["hosted"] <= errors["mavlink"] + 0.1, f"co-simulated landing less accurate: {errors}"
 
 
 PAIR = {"ugv": {"kind": "rover", "index": 0}, "heli": {"kind": "heli", "index": 1}}
