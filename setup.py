@@ -14,7 +14,8 @@ CFLAGS = ["-O2", "-std=c11", "-ffp-contract=off", "-fno-math-errno", "-Wall", "-
 
 setup(ext_modules=[
     Extension("bridge.plants._plantlib", sorted(glob.glob("bridge/plants/c/*.c")),
-              extra_compile_args=CFLAGS, libraries=["m"]),
+              depends=sorted(glob.glob("bridge/plants/c/*.h")), extra_compile_args=CFLAGS, libraries=["m"]),
     Extension("firmware_sim._kernels", sorted(glob.glob("firmware_sim/c/*.c")),
+              depends=sorted(glob.glob("firmware_sim/c/*.h") + glob.glob("bridge/plants/c/*.h")),
               include_dirs=["bridge/plants/c"], extra_compile_args=CFLAGS, libraries=["m"]),
 ])

@@ -13,7 +13,7 @@ from records.session import ALL_LINKS, RunRecording
 from . import cores, cosim
 from .launcher import Launcher
 from .plants import xplane_plant
-from .ports import ports_for
+from .ports import far_offboard, ports_for
 from .sensors import SensorNoise
 from .truthlog import TruthLog
 from .vehicles import KINDS
@@ -142,6 +142,9 @@ def build_parser():
     ap.add_argument("--seed", type=int, default=0, help="random seed of sensors and wind (default 0)")
     ap.add_argument("--instance-offset", type=int, default=0,
                     help="shift every port and sysid by K, to run a second stack side by side")
+    ap.add_argument("--sysid-base", type=int, default=None,
+                    help="system id of the first vehicle (default: the instance offset + 1); a second "
+                         "stack on its own GCS port may reuse the ids of the first")
     ap.add_argument("--host", default="127.0.0.1", help="address to bind all links to (default loopback)")
     ap.add_argument("--gcs-port", type=int, default=14550, help="UDP port the GCS listens on")
     ap.add_argument("--sensor-rate", type=float, help="control-cycle (HIL_SENSOR) rate of every vehicle [Hz] "
@@ -172,10 +175,17 @@ def build_parser():
     return ap
 
 
-def endpoint_table(kinds, offset, gcs_port, host):
+def vehicle_ports(args, index):
+    """The ports and system id of the stack's vehicle `index` (bridge/ports.py)."""
+    last = args.instance_offset + len(args.vehicles) - 1
+    return ports_for(index, args.instance_offset, args.gcs_port, args.sysid_base, far_offboard(last))
+
+
+def endpoint_table(args):
+    kinds, host = args.vehicles, args.host
     rows = [f"{'vehicle':<8} {'sysid':>5}  {'plant (TCP)':<16} {'MAVSDK (UDP)':<24} {'GCS (UDP)':<24} GCS (TCP)"]
     for i, kind in enumerate(kinds):
-        p = ports_for(i, offset, gcs_port)
+        p = vehicle_ports(args, i)
         rows.append(f"{kind:<8} {p.sysid:>5}  {host}:{p.plant_tcp:<6} "
                     f"{'udpin://0.0.0.0:' + str(p.offboard_udp):<24} {'udp:' + host + ':' + str(p.gcs_udp):<24} "
                     f"tcp:{host}:{p.gcs_tcp}")
@@ -184,8 +194,8 @@ def endpoint_table(kinds, offset, gcs_port, host):
 
 def autopilot_argv(index, spec, args, tap=None):
     """The vehicle's `python -m firmware_sim` options ("{fd0}": its end of the co-simulation link)."""
-    p = ports_for(index, args.instance_offset, args.gcs_port)
-    argv = ["--vehicle", spec.kind, "--instance", str(p.instance),
+    p = vehicle_ports(args, index)
+    argv = ["--vehicle", spec.kind, "--instance", str(p.instance), "--offboard-local-port", str(p.offboard_local),
             "--sysid", str(p.sysid), "--host", args.host, "--sim-host", args.host, "--gcs-port", str(args.gcs_port),
             "--param-file", os.path.join(args.param_dir, f"{spec.kind}-{p.sysid}.json")]
     if spec.hosted:
@@ -205,7 +215,7 @@ def autopilot_argv(index, spec, args, tap=None):
 
 
 def start_recording(world, args):
-    sysids = [ports_for(i, args.instance_offset).sysid for i in range(len(args.vehicles))]
+    sysids = [vehicle_ports(args, i).sysid for i in range(len(args.vehicles))]
     try:
         return RunRecording(world, args.record, sysids, home=args.home, links=args.record_links,
                             truth_rate_hz=args.record_truth_rate,
@@ -221,14 +231,17 @@ def main(argv=None):
         sys.exit(2)
     args = build_parser().parse_args(argv[1:])
     args.missions = parse_missions(args.mission)
+    first, last = vehicle_ports(args, 0).sysid, vehicle_ports(args, len(args.vehicles) - 1).sysid
+    if first < 1 or last > 254:
+        sys.exit(f"error: system ids {first}..{last} of {len(args.vehicles)} vehicles fall outside 1..254 "
+                 "(a second stack beside the first: --sysid-base 1 with its own --gcs-port)")
     spawns = spawn_points(args.vehicles)
-    specs = [VehicleSpec(kind, ports_for(i, args.instance_offset).plant_tcp, spawn_ned_m=spawns[i],
+    specs = [VehicleSpec(kind, vehicle_ports(args, i).plant_tcp, spawn_ned_m=spawns[i],
                          sensor_rate_hz=args.sensor_rate, hosted=args.plant_link == "hosted",
-                         sysid=ports_for(i, args.instance_offset).sysid) for i, kind in enumerate(args.vehicles)]
+                         sysid=vehicle_ports(args, i).sysid) for i, kind in enumerate(args.vehicles)]
     log = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
     try:     # X-Plane vehicles: one link per vehicle, on its fixed local port
-        xplane = xplane_plant.make_plants(args, [ports_for(i, args.instance_offset).xplane_udp
-                                                 for i in range(len(specs))], log)
+        xplane = xplane_plant.make_plants(args, [vehicle_ports(args, i).xplane_udp for i in range(len(specs))], log)
     except ValueError as exc:
         sys.exit(f"error: {exc}")
     except OSError as exc:
@@ -265,7 +278,7 @@ def main(argv=None):
     for pid in [0, launcher.server.pid] + [child.pid for child in children]:
         cores.pin(pid, core)
     truth_log = TruthLog(args.truth_log, world) if args.truth_log else None
-    print(endpoint_table(args.vehicles, args.instance_offset, args.gcs_port, args.host), flush=True)
+    print(endpoint_table(args), flush=True)
     speed = "max" if math.isinf(args.speedup) else f"{args.speedup:g}x"
     placed = "" if core is None else f", on core {core}"
     print(f"world: home {args.home}, seed {args.seed}, speed-up {speed}{placed}; Ctrl-C stops", flush=True)

@@ -188,13 +188,19 @@ class CosimSlot:
         self.ready = False              # HEARTBEAT received: it runs steps
         self.awaiting = False
         self.watched = False            # a GCS client watches it (as of its last report)
+        self.granted_to, self.step_us = 0, 0   # the step its grants run up to (exclusive), their length
+        self.reported_us = 0            # the simulated time of the last step it reported
+        self.known_us = 0               # ... of the last report the world has reached (self.truth)
         self.asked_at_wall = 0.0
         self.gone = False
         self._deck_framer = None
 
     def _tap(self, direction, data):
-        if self.world.tap:
-            self.world.tap(self.index, direction, data)
+        world = self.world
+        if world.tap:       # a report is stamped with the end of the steps it reports, a grant with their start
+            world.tap_at_s = self.granted_to * self.step_us * 1e-6 if direction == "in" else None
+            world.tap(self.index, direction, data)
+            world.tap_at_s = None
 
     def waiting(self) -> bool:
         return self.awaiting
@@ -206,6 +212,7 @@ class CosimSlot:
         """Send steps index .. index + steps - 1: the decks it may touch, then the grant."""
         frame = self.link.encoder.pack(mavlink.MAVLink_command_int_message, self.sysid, 1, 0, COSIM_STEP, 0, 0,
                                        charge_w, float(steps), 0.0 if every_step else 1.0, 0.0, index, step_us, 0.0)
+        self.granted_to, self.step_us = index + steps, step_us
         if self.link.send(decks + frame):
             self.awaiting = True
             self.asked_at_wall = time.monotonic()
@@ -222,6 +229,7 @@ class CosimSlot:
         for msg in msgs:
             msg_id = msg.get_msgId()
             if msg_id == mavlink.MAVLINK_MSG_ID_ODOMETRY:
+                self.reported_us = msg.time_usec
                 self.reports.append((msg.time_usec, pose_of(msg), extras))
                 extras = self._extras = {}
             elif msg_id == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
@@ -239,7 +247,7 @@ class CosimSlot:
         t = self.truth
         reports = self.reports
         while reports and reports[0][0] <= time_us:
-            _, pose, extras = reports.popleft()
+            self.known_us, pose, extras = reports.popleft()
             self.pose = pose
             t.pos_ned_m, t.vel_ned_m_s, t.quat_wxyz = list(pose.pos), list(pose.vel), list(pose.quat)
             t.omega_body_rad_s = list(pose.rates)

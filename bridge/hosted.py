@@ -9,7 +9,9 @@ This is the narrow interface the autopilot knows a hosted plant by:
   rate_hz, period_us, period_s the control cycle: 400 Hz for a helicopter, 50 Hz for a rover
   events(now_us)               (HIL_GPS, LANDING_TARGET, BATTERY_STATUS) messages that became due, or None
   step_done(grant, cycle, controls, armed)  a co-simulation step of the grant ended at this cycle
-  finish(grant)                the grant's steps are done: the report goes to the world
+  finish(grant, watched)       the grant's steps are done: the report goes to the world (watched: a
+                               GCS client listens to the vehicle, so the world keeps batches short)
+  close()
   truth_geodetic(), truth_ned()  for the autopilot's debugging estimator (SITL_EST_TRUTH)
 The entry point of the vehicle's process composes it (firmware_sim/__main__.py, `--plant hosted`).
 """

@@ -77,7 +77,7 @@ class World:
         self.tap = None                   # callable(vehicle_index, "in" | "out", raw bytes): plant-link copy
         self.vehicle_ends = {}            # index -> the vehicle's end of a hosted vehicle's link
         self.real_time_factor = None      # simulated per wall second over the last run()
-        self._reports_until_s = None      # while awaiting hosted reports: the time they run up to
+        self.tap_at_s = None              # while a hosted vehicle's packet is tapped: its stamp (cosim.py)
         wind = wind or WindSpec()
         simulated = [s for s in specs if not s.hosted]
         plants = {i: spec.plant or vehicles.make_plant(spec.kind, vehicles.vehicle_seed(seed, i), wind)
@@ -111,8 +111,9 @@ class World:
             self.slots.append(slot)
         self.simulated = [s for s in self.slots if not s.hosted]
         self.hosted = [s for s in self.slots if s.hosted]
-        self.rovers = [s for s in self.slots if s.spec.kind == "rover"]
-        self._rover_grid, self._rover_grid_step = None, -1
+        self.of_kind = {kind: [s for s in self.slots if s.spec.kind == kind] for kind in ("rover", "heli")}
+        self.rovers = self.of_kind["rover"]
+        self._grids = {}                  # kind -> (step_count, {grid cell: [slot]})
         # Decks first: a helicopter is placed at rest on whatever is below its spawn point.
         for slot in sorted(self.simulated, key=lambda s: isinstance(s.plant, HeliPlant)):
             spec = slot.spec
@@ -124,7 +125,7 @@ class World:
     def tap_time_s(self):
         """The simulated time a recorded plant-link packet is stamped with: now, or for a hosted
         vehicle's report, the end of the steps it reports."""
-        return self.time_s if self._reports_until_s is None else self._reports_until_s
+        return self.time_s if self.tap_at_s is None else self.tap_at_s
 
     # --- what vehicles share --------------------------------------------------------------------
     def _deck_rows(self, exclude=None, near=None):
@@ -139,18 +140,23 @@ class World:
         return rows
 
     def _rovers_near(self, pos, radius_m):
-        """The UGVs that may be within radius_m of pos (north, east), in vehicle order: those in
-        the grid cells the circle touches (a superset; callers measure). The grid of UGV positions
-        is built once a world step, so that many helicopters among many UGVs cost no N x M."""
-        if len(self.rovers) <= 8:
-            return self.rovers                      # a grid would cost more than it saves
-        grid = self._rover_grid
-        if grid is None or self._rover_grid_step != self.step_count:
-            grid = self._rover_grid = {}
-            self._rover_grid_step = self.step_count
-            for slot in self.rovers:
+        return self._near_of("rover", pos, radius_m)
+
+    def _near_of(self, kind, pos, radius_m):
+        """The vehicles of a kind that may be within radius_m of pos (north, east), in vehicle order:
+        those in the grid cells the circle touches (a superset; callers measure). The grid of their
+        positions is built once a world step, so that many helicopters among many UGVs cost no N x M."""
+        of_kind = self.of_kind[kind]
+        if len(of_kind) <= 8:
+            return of_kind                          # a grid would cost more than it saves
+        built = self._grids.get(kind)
+        if built is None or built[0] != self.step_count:
+            grid = {}
+            for slot in of_kind:
                 p = slot.truth.pos_ned_m
                 grid.setdefault((int(p[0] // GRID_CELL_M), int(p[1] // GRID_CELL_M)), []).append(slot)
+            built = self._grids[kind] = (self.step_count, grid)
+        grid = built[1]
         reach = int(radius_m // GRID_CELL_M) + 1
         i0, j0 = int(pos[0] // GRID_CELL_M), int(pos[1] // GRID_CELL_M)
         found = []
@@ -227,12 +233,14 @@ class World:
             self._poll(0.2)
 
     # --- lockstep -----------------------------------------------------------------------------
-    def _await(self, waiting):
-        """Until every slot of `waiting` has answered (or left lockstep after REPLY_TIMEOUT_S)."""
+    def _await(self, waiting, still=lambda s: s.waiting()):
+        """Until no slot of `waiting` is still(slot) (default: it has answered), or it left lockstep
+        after REPLY_TIMEOUT_S."""
+        waiting = [s for s in waiting if still(s)]
         last = time.monotonic()
         while waiting:
             self._poll(0.5)
-            waiting = [s for s in waiting if s.waiting()]
+            waiting = [s for s in waiting if still(s)]
             if not waiting:
                 return
             now = time.monotonic()
@@ -242,57 +250,78 @@ class World:
                     s.asked_at_wall += now - last - 0.5
             last = now
             for s in waiting:
-                if s.waiting() and now - s.asked_at_wall > REPLY_TIMEOUT_S:
+                if still(s) and now - s.asked_at_wall > REPLY_TIMEOUT_S:
                     self.log(f"[world] {s.label}: no answer for {REPLY_TIMEOUT_S:.0f}s, "
                              "leaving it out of lockstep until it answers")
                     s.stop_waiting()
 
-    def _grant_hosted(self, steps=1):
-        """The start of a co-simulation step: each hosted vehicle gets the decks near it and the grant;
-        the truth of every step of it is asked for while an observer (truth log, recording) reads it."""
+    def _grant_hosted(self):
+        """The start of a co-simulation step (beside vehicles on the simulator link): each hosted
+        vehicle gets the decks near it and a grant of the one step."""
         index = self.step_count // self.cosim_steps
         every_step = bool(self.observers)
         deck_frames = {}
         for slot in self.hosted:
-            if slot.gone or not slot.ready:
-                continue
-            decks = b""
-            charge = 0.0
-            if slot.kind == "heli":
-                decks = b"".join(self._deck_frame(other, deck_frames)
-                                 for other in self._rovers_near(slot.truth.pos_ned_m, DECK_RANGE_M)
-                                 if self._near(other, slot))
-                if self._docked(slot.truth, slot.controls[4], slot.on_ground):
-                    charge = CHARGER_POWER_W
-            slot.grant(index, self.cosim_step_us, decks, charge, steps, every_step)
+            if not slot.gone and slot.ready:
+                decks, charge = self._shared_with(slot, index * self.cosim_step_us, deck_frames)
+                slot.grant(index, self.cosim_step_us, decks, charge, 1, every_step)
 
-    def _batch(self, max_steps):
-        """How many co-simulation steps to grant at once (see BATCH_MAX)."""
+    def _grant_idle(self, max_steps):
+        """Every hosted vehicle that has run the steps it was granted gets its next ones: as many as
+        it may run on its own (see BATCH_MAX), with the decks near a helicopter. The truth of every
+        step is asked for while an observer (truth log, recording) reads it."""
+        index = self.step_count
+        now_us = index * self.cosim_step_us
+        every_step = bool(self.observers)
+        deck_frames = {}
+        for slot in self.hosted:
+            if slot.gone or not slot.ready or slot.granted_to > index:
+                continue
+            decks, charge = self._shared_with(slot, now_us, deck_frames)
+            slot.grant(index, self.cosim_step_us, decks, charge, self._batch(slot, max_steps), every_step)
+
+    def _shared_with(self, slot, now_us, deck_frames):
+        """(the decks near a helicopter as ODOMETRY frames, the charging power it gets) at now_us.
+        A UGV still running a batch is not at now_us, but it is out of deck range by construction."""
+        if slot.kind != "heli":
+            return b"", 0.0
+        decks = b"".join(self._deck_frame(other, deck_frames)
+                         for other in self._rovers_near(slot.truth.pos_ned_m, DECK_RANGE_M)
+                         if getattr(other, "known_us", now_us) == now_us and self._near(other, slot))
+        docked = self._docked(slot.truth, slot.controls[4], slot.on_ground)
+        return decks, CHARGER_POWER_W if docked else 0.0
+
+    def _batch(self, slot, max_steps):
+        """How many co-simulation steps to grant a hosted vehicle at once (see BATCH_MAX)."""
         if math.isinf(self.speedup):
             steps = BATCH_MAX
         else:
-            wall_s = BATCH_WATCHED_WALL_S if any(s.watched for s in self.hosted) else BATCH_WALL_S
+            wall_s = BATCH_WATCHED_WALL_S if slot.watched else BATCH_WALL_S
             steps = min(BATCH_MAX, max(1, int(self.speedup * wall_s / (self.cosim_step_us * 1e-6))))
         if max_steps is not None:
             steps = max(1, min(steps, max_steps))
         if steps > 1:
-            steps = min(steps, self._steps_apart())
+            steps = min(steps, self._steps_apart(slot))
         return steps
 
-    def _steps_apart(self) -> int:
-        """Co-simulation steps before any helicopter can come within DECK_RANGE_M of a UGV (1 when
-        one is already that near: it sees the deck, or lands on it, step by step)."""
+    def _steps_apart(self, slot) -> int:
+        """Co-simulation steps before `slot` could come within DECK_RANGE_M of a vehicle it shares with
+        (a helicopter, a UGV), closing in at MAX_CLOSING_M_S from where each was last reported (1
+        when one is that near already: they exchange the deck step by step)."""
+        other_kind = {"heli": "rover", "rover": "heli"}.get(slot.kind)
+        if other_kind is None or not self.of_kind[other_kind]:
+            return BATCH_MAX
         step_s = self.cosim_step_us * 1e-6
-        horizon_m = DECK_RANGE_M + BATCH_MAX * MAX_CLOSING_M_S * step_s     # farther: BATCH_MAX anyway
-        nearest = horizon_m
-        for heli in self.slots:
-            if heli.spec.kind != "heli":
-                continue
-            h = heli.truth.pos_ned_m
-            for rover in self._rovers_near(h, horizon_m):
-                r = rover.truth.pos_ned_m
-                nearest = min(nearest, math.hypot(h[0] - r[0], h[1] - r[1]))
-        return max(1, min(BATCH_MAX, int((nearest - DECK_RANGE_M) / (MAX_CLOSING_M_S * step_s))))
+        now_s = self.step_count * step_s
+        batch_m = BATCH_MAX * MAX_CLOSING_M_S * step_s
+        horizon_m = DECK_RANGE_M + 2 * batch_m           # a report is at most a batch old; farther: BATCH_MAX
+        p = slot.truth.pos_ned_m
+        room_m = horizon_m
+        for other in self._near_of(other_kind, p, horizon_m):
+            q = other.truth.pos_ned_m
+            stale_s = now_s - getattr(other, "known_us", 0) * 1e-6
+            room_m = min(room_m, math.hypot(p[0] - q[0], p[1] - q[1]) - MAX_CLOSING_M_S * stale_s)
+        return max(1, min(BATCH_MAX, int((room_m - DECK_RANGE_M) / (MAX_CLOSING_M_S * step_s))))
 
     def _deck_frame(self, rover, cache):
         """A UGV's deck as ODOMETRY under its system id (encoded once a step)."""
@@ -349,17 +378,23 @@ class World:
             observer(self)
 
     def _step_hosted(self, max_steps):
-        """Every vehicle hosted: grant a batch of steps, wait for the reports, then go through the
-        steps one by one (each vehicle's reported state of it, the observers)."""
+        """Every vehicle hosted: grant each idle vehicle its next steps, advance to the end of the
+        earliest grant (waiting for what the world needs of the others: the reports of the steps it
+        goes through while an observer reads them), then go through the steps one by one (each
+        vehicle's reported state of it, the observers)."""
         self._poll(0)
-        steps = self._batch(max_steps)
-        self._grant_hosted(steps)
-        self._reports_until_s = (self.step_count + steps) * self.dt
-        self._await([s for s in self.hosted if s.waiting()])
-        self._reports_until_s = None
+        self._grant_idle(max_steps)
+        running = [s for s in self.hosted if not s.gone and s.ready]
+        target = min((s.granted_to for s in running), default=self.step_count + 1)
+        target_us = target * self.cosim_step_us
         observers = self.observers
-        for _ in range(steps if observers else 1):
-            self.step_count += 1 if observers else steps
+        if observers:
+            self._await([s for s in running if s.waiting()],
+                        lambda s: s.waiting() and (s.granted_to == target or s.reported_us < target_us))
+        else:
+            self._await([s for s in running if s.granted_to == target and s.waiting()])
+        for _ in range(target - self.step_count if observers else 1):
+            self.step_count = self.step_count + 1 if observers else target
             self.time_s = self.step_count * self.dt
             time_us = self.step_count * self.cosim_step_us
             for slot in self.hosted:

@@ -31,6 +31,7 @@ def parse_args(argv=None):
     ap.add_argument("--gcs-host", default="127.0.0.1", help="where QGC/MAVProxy/gcs listen")
     ap.add_argument("--gcs-port", type=int, default=14550, help="GCS UDP port (default 14550)")
     ap.add_argument("--offboard-host", default="127.0.0.1", help="where MAVSDK listens")
+    ap.add_argument("--offboard-local-port", type=int, help="the offboard link's own UDP port (default 14580+i)")
     ap.add_argument("--param-file", help="parameter storage (default var/params/<vehicle>-<sysid>.json)")
     ap.add_argument("--mission", help="load this .plan or QGC WPL file at start")
     ap.add_argument("--autostart", action="store_true",
@@ -67,7 +68,8 @@ def main(argv=None):
         sys.exit(f"error: {exc}")
     try:
         ap = Autopilot(args.vehicle, sysid, plant, (args.gcs_host, args.gcs_port),
-                       (args.host, 18570 + i), (args.offboard_host, 14540 + i), (args.host, 14580 + i),
+                       (args.host, 18570 + i), (args.offboard_host, 14540 + i),
+                       (args.host, args.offboard_local_port or 14580 + i),
                        (args.host, 5760 + 10 * i), param_file=param_file, log=log)
     except OSError as exc:
         sys.exit(f"error: cannot open the autopilot's ports ({exc}); is another instance running?")

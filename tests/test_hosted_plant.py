@@ -11,13 +11,16 @@ import time
 import pytest
 from pymavlink import mavutil
 
+from geodesy import LocalFrame
+from missions.formats import Plan, PlanItem, write_plan
 from tests.conftest import ROOT
-from tests.test_records_stack import wait_for
+from tests.test_records_stack import UdpListener, wait_for
 
 M = mavutil.mavlink
 HOVER_PLAN = os.path.join(ROOT, "tests", "data", "hover.plan")
 ROVER_PLAN = os.path.join(ROOT, "missions", "ugv_course9.plan")
 DECK_TOP_DOWN_M = -0.45          # bridge/plants/ugv.py UgvParams.deck_height_m
+HOME = (39.6766, -104.9619, 1640.0)     # bridge up's default
 
 
 def bridge(tmp_path, name, offset, vehicles, *extra, duration=None, plan=None, speedup="max"):
@@ -82,12 +85,62 @@ def test_hosted_plant_flies_what_the_simulator_link_flies(tmp_path):
     assert worst < 0.05, f"the flights differ by {worst:.3f} m"
 
 
+def grants_of(record, sysid):
+    """The step counts of the grants on a vehicle's recorded co-simulation link."""
+    log = mavutil.mavlink_connection(os.path.join(record, f"vehicle{sysid}-plant.tlog"), dialect="common")
+    counts = []
+    while (msg := log.recv_match(type="COMMAND_INT")) is not None:
+        if msg.command == M.MAV_CMD_USER_1:
+            counts.append(int(msg.param2))
+    return counts
+
+
 def test_batched_steps_fly_the_same_trajectory_bit_for_bit(tmp_path):
-    # At --speedup max a lone vehicle is granted ten steps an exchange, at 4x four; each runs the
-    # same cycles on the same inputs, so the ground truth is the same to the last bit.
-    fast, _ = bridge(str(tmp_path), "fast", 86, "rover", duration=20, plan=ROVER_PLAN)
-    paced, _ = bridge(str(tmp_path), "paced", 87, "rover", duration=20, plan=ROVER_PLAN, speedup="4")
+    # At --speedup max a lone vehicle is granted a hundred steps an exchange; at 4x with a GCS
+    # listening (a passive one: it only binds the GCS port), ten, so that its telemetry flows
+    # smoothly. Each runs the same cycles on the same inputs: the same ground truth to the last bit.
+    fast_rec, paced_rec = os.path.join(tmp_path, "fast-rec"), os.path.join(tmp_path, "paced-rec")
+    fast, _ = bridge(str(tmp_path), "fast", 86, "rover", "--record", fast_rec, "--record-links", "plant",
+                     duration=20, plan=ROVER_PLAN)
+    listener = UdpListener(15000 + 87)
+    try:
+        paced, _ = bridge(str(tmp_path), "paced", 87, "rover", "--record", paced_rec, "--record-links", "plant",
+                          duration=20, plan=ROVER_PLAN, speedup="4")
+    finally:
+        listener.stop()
     assert math.hypot(*fast[0][-1][2:4]) > 10, "the rover did not drive"
+    # (the listener is noticed within a second or two: the first grants may be long)
+    assert max(grants_of(fast_rec, 87)) == 100 and max(grants_of(paced_rec, 88)[5:]) == 10
+    assert len(listener.frames()) > 500, "the listener got no telemetry"
+    assert fast == paced
+
+
+def test_a_vehicle_on_its_own_runs_batches_beside_a_pair_that_shares(tmp_path):
+    # A helicopter parked on the first UGV's deck shares it step by step; the second UGV drives
+    # 260 m away and, once out of anyone's reach, runs many steps an exchange (fewer while a GCS
+    # listens). Batches or not, the same ground truth to the last bit.
+    frame = LocalFrame(*HOME)
+    lat, lon, _ = frame.to_geodetic(260.0, 3.0, 0.0)
+    plan = os.path.join(tmp_path, "away.plan")
+    write_plan(plan, Plan(items=[PlanItem(M.MAV_CMD_DO_CHANGE_SPEED, 2, [1, 4.5, -1, 0, 0, 0, 0]),
+                                 PlanItem(M.MAV_CMD_NAV_WAYPOINT, 3, [0, 1.0, 0, math.nan, lat, lon, 0.0])],
+                          home=HOME))
+    runs = {}
+    for name, offset, speedup, listen in (("max", 90, "max", False), ("paced", 94, "4", True)):
+        record = os.path.join(tmp_path, f"{name}-rec")
+        listener = UdpListener(15000 + offset) if listen else None
+        try:
+            truth, _ = bridge(str(tmp_path), name, offset, "rover*2,heli", "--record", record,
+                              "--record-links", "plant", "--mission", f"1={plan}", "--autostart",
+                              duration=80, speedup=speedup)
+        finally:
+            if listener:
+                listener.stop()
+        runs[name] = truth, grants_of(record, offset + 2), grants_of(record, offset + 3)
+    (fast, far_fast, heli_fast), (paced, far_paced, heli_paced) = runs["max"], runs["paced"]
+    assert math.hypot(*fast[1][-1][2:4]) > 240, "the second UGV did not drive away"
+    assert set(heli_fast) == set(heli_paced) == {1}, "the helicopter on a deck is granted one step at a time"
+    assert max(far_fast) == 100 and max(far_paced) == 10 and far_fast[0] == far_paced[0] == 1
     assert fast == paced
 
 

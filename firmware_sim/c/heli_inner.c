@@ -4,23 +4,7 @@
 #include <math.h>
 
 #include "kernels.h"
-
-#define PI 3.141592653589793
-
-/* Python's float modulo (floor division's remainder, sign of the divisor) */
-static double py_mod(double a, double b)
-{
-    double m = fmod(a, b);
-    if (m != 0.0) {
-        if ((b < 0) != (m < 0))
-            m += b;
-    } else {
-        m = copysign(0.0, b);
-    }
-    return m;
-}
-
-static double wrap_pi(double a) { return py_mod(a + PI, 2.0 * PI) - PI; }
+#include "pymath.h"
 
 static double clamp_abs(double x, double lim) { return x > lim ? lim : (x < -lim ? -lim : x); }
 

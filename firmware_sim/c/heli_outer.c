@@ -6,27 +6,10 @@
 #include <math.h>
 
 #include "kernels.h"
+#include "pymath.h"
 
-#define PI 3.141592653589793
-#define GRAVITY 9.80665
-#define DEG (PI / 180.0)
-
-static double py_min(double a, double b) { return b < a ? b : a; }   /* min(a, b) */
-static double py_max(double a, double b) { return b > a ? b : a; }   /* max(a, b) */
 static double clamp(double x, double lo, double hi) { return py_min(py_max(x, lo), hi); }
 static double or_zero(double x) { return x != x ? 0.0 : x; }         /* `x or 0.0` of an optional value */
-
-static double wrap_pi(double a)
-{
-    double b = 2.0 * PI, m = fmod(a + PI, b);
-    if (m != 0.0) {
-        if ((b < 0) != (m < 0))
-            m += b;
-    } else {
-        m = copysign(0.0, b);
-    }
-    return m - PI;
-}
 
 /* Armed on the ground: level skids, collective at the ground stop, integrators held. */
 static void ground(double *o, double *s, const double *og, const double *est)

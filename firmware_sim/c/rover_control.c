@@ -5,25 +5,7 @@
 #include <math.h>
 
 #include "kernels.h"
-
-#define PI 3.141592653589793
-#define GRAVITY 9.80665
-#define DEG (PI / 180.0)
-
-static double py_min(double a, double b) { return b < a ? b : a; }   /* min(a, b) */
-static double py_max(double a, double b) { return b > a ? b : a; }   /* max(a, b) */
-
-static double wrap_pi(double a)
-{
-    double b = 2.0 * PI, m = fmod(a + PI, b);
-    if (m != 0.0) {
-        if ((b < 0) != (m < 0))
-            m += b;
-    } else {
-        m = copysign(0.0, b);
-    }
-    return m - PI;
-}
+#include "pymath.h"
 
 static double norm2(double x, double y) { return sqrt(x * x + y * y); }
 

@@ -108,7 +108,7 @@ def memory_kib(pid):
 class Stack:
     """`bridge up` as a subprocess with a log file; its measurements once it is up."""
 
-    def __init__(self, tmp, vehicles, speedup, duration, offset, plant_link="hosted", missions=()):
+    def __init__(self, tmp, vehicles, speedup, duration, offset, plant_link="hosted", missions=(), sysid_base=None):
         self.log_path = os.path.join(tmp, f"stack-{offset}-{plant_link}.log")
         kinds = vehicles
         counts = {}
@@ -118,6 +118,8 @@ class Stack:
         cmd = [sys.executable, "-m", "bridge", "up", "--vehicles", spec, "--speedup", str(speedup),
                "--duration", str(duration), "--instance-offset", str(offset), "--gcs-port", str(15000 + offset),
                "--param-dir", os.path.join(tmp, f"params-{offset}"), "--plant-link", plant_link, "--quiet"]
+        if sysid_base is not None:
+            cmd += ["--sysid-base", str(sysid_base)]
         for i, path in enumerate(missions):
             cmd += ["--mission", f"{i}={path}"]
         if missions:
@@ -198,14 +200,16 @@ def held_at_real_time(tmp, kinds, plant_link, offset, sim_s=60.0, measure_memory
 
 
 def several_stacks_held(tmp, kind, stacks, per_stack, offset0, sim_s=60.0):
-    """Real-time factors of several stacks side by side (past the 254 system ids of one)."""
+    """Real-time factors of several stacks side by side (past the 254 system ids of one: each stack
+    is its own MAVLink network, on its own GCS port, with system ids from 1)."""
     kinds = [kind] * per_stack
     running = []
     for k in range(stacks):
-        offset = offset0 + k * (per_stack + 1)
+        offset = offset0 + k * per_stack
         sub = os.path.join(tmp, f"stack{k}")
         os.makedirs(sub, exist_ok=True)
-        running.append(Stack(sub, kinds, 1, sim_s, offset, "hosted", mission_files(sub, kinds, laps_for(kind, sim_s))))
+        running.append(Stack(sub, kinds, 1, sim_s, offset, "hosted", mission_files(sub, kinds, laps_for(kind, sim_s)),
+                             sysid_base=1))
     for stack in running:
         stack.wait_up(timeout=240)
     return [stack.finish() for stack in running]
@@ -261,7 +265,7 @@ def run(quick=False):
           f"({stacks} stack{'s' if stacks > 1 else ''} of {rovers_per_stack}: system ids stop at 254; "
           f"target >= 300 rovers)   {verdict(ok and stacks * rovers_per_stack >= 300)}")
     for n in (8, 12, 16):
-        old, _, _ = held_at_real_time(tmp, ["heli"] * n, "mavlink", 700 + n, sim_s)
+        old, _, _ = held_at_real_time(tmp, ["heli"] * n, "mavlink", 150 + 2 * n, sim_s)
         print(f"  {n} helicopters, previous design: {fmt(old, '{:.3f}')} x real time"
               f"{'' if old is not None and old >= 0.98 else '  (not held)'}")
     print(f"  ArduPilot SITL here: {ARDUPILOT['held']}")
