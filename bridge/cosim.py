@@ -19,8 +19,9 @@ vehicle's "plant" link). Step k runs simulated time from k * T to (k + 1) * T, T
     COMMAND_INT MAV_CMD_USER_1 the grant: x = k, y = T [us], param2 = n, the steps to run (k .. k + n - 1),
                                param1 = charging power [W] (the helicopter is parked on a deck with
                                its motor off), param3 = 1: report the last step only (nobody records
-                               the others). n > 1 only while the vehicle shares nothing with the others
-                               (the world batches steps at a high speed-up: one exchange, n steps)
+                               the others), param4 = the wall time [s] the world paces the n steps over
+                               (0: as fast as it can; the next grant is due by then). n > 1 only while
+                               the vehicle shares nothing with the others (one exchange, n steps)
   vehicle -> world, at the end of each step k of the grant, or of the last (param3), its ground truth at
   (k + 1) T
     ODOMETRY                   pose, velocity (local NED), body rates
@@ -208,10 +209,11 @@ class CosimSlot:
     def stop_waiting(self):
         self.awaiting = False
 
-    def grant(self, index, step_us, decks: bytes, charge_w: float, steps=1, every_step=True):
+    def grant(self, index, step_us, decks: bytes, charge_w: float, steps=1, every_step=True, pace_s=0.0):
         """Send steps index .. index + steps - 1: the decks it may touch, then the grant."""
         frame = self.link.encoder.pack(mavlink.MAVLink_command_int_message, self.sysid, 1, 0, COSIM_STEP, 0, 0,
-                                       charge_w, float(steps), 0.0 if every_step else 1.0, 0.0, index, step_us, 0.0)
+                                       charge_w, float(steps), 0.0 if every_step else 1.0, pace_s, index, step_us,
+                                       0.0)
         self.granted_to, self.step_us = index + steps, step_us
         if self.link.send(decks + frame):
             self.awaiting = True

@@ -59,6 +59,7 @@ class Grant:
     steps: int = 1
     step_cycles: int = 1
     every_step: bool = True          # report each step's truth (else only the last step's)
+    pace_s: float = 0.0              # the wall time the world paces these steps over (0: as fast as it can)
 
 
 class HostedPlant:
@@ -140,7 +141,8 @@ class HostedPlant:
         self.step_decks, self.decks = self.decks, []
         cycles = step_us // self.period_us
         self.report = []
-        return Grant(index, index * cycles, steps * cycles, steps, cycles, grant.param3 == 0.0)
+        return Grant(index, index * cycles, steps * cycles, steps, cycles, grant.param3 == 0.0,
+                     grant.param4 if math.isfinite(grant.param4) and grant.param4 > 0.0 else 0.0)
 
     def step_done(self, grant: Grant, cycle: int, controls, armed: bool):
         """A step of the grant ended with this cycle: its ground truth and what changed of the rest

@@ -278,7 +278,9 @@ class World:
             if slot.gone or not slot.ready or slot.granted_to > index:
                 continue
             decks, charge = self._shared_with(slot, now_us, deck_frames)
-            slot.grant(index, self.cosim_step_us, decks, charge, self._batch(slot, max_steps), every_step)
+            steps = self._batch(slot, max_steps)
+            pace_s = steps * self.cosim_step_us * 1e-6 / self.speedup if math.isfinite(self.speedup) else 0.0
+            slot.grant(index, self.cosim_step_us, decks, charge, steps, every_step, pace_s)
 
     def _shared_with(self, slot, now_us, deck_frames):
         """(the decks near a helicopter as ODOMETRY frames, the charging power it gets) at now_us.

@@ -113,16 +113,20 @@ class HostedCycles:
         else:
             self.compiled.rover_s, self.compiled.rover_g, self.compiled.rover_sp = ctl.s_ptr, ctl.g_ptr, ctl.sp_ptr
         self.fd = plant.fileno()
+        self.next_grant_due = None       # wall time by which the world should grant the next steps
         ap.watch(self.fd, self.on_readable)
 
     def housekeeping(self, now_wall):
+        """True while the plant is lost: the world closed the link, or the next grant is more than
+        PLANT_LOST_AFTER_S late (the world paces a batch of steps over a wall time it says)."""
         if self.gone:
             return True
-        last = self.ap.clock.last_sim_wall
-        return last is not None and now_wall - last > PLANT_LOST_AFTER_S
+        return self.next_grant_due is not None and now_wall > self.next_grant_due + PLANT_LOST_AFTER_S
 
     def on_readable(self):
         steps = self.plant.receive()
+        if steps:
+            self.next_grant_due = time.monotonic() + steps[-1].pace_s
         if steps is None:
             if not self.gone:
                 self.gone = True
