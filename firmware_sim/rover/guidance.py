@@ -3,6 +3,8 @@ import math
 
 from ..setpoint import Setpoint
 
+FOLLOW_POS_GAIN_1_S = 0.5     # follow-me: speed towards the follow point per metre off it
+
 
 class RoverGuidance:
     can_fly = False
@@ -44,7 +46,9 @@ class RoverGuidance:
         return self.distance(target) < radius
 
     def follow(self, target_ned, target_vel):
-        """Stay FLW_TGT_DST behind the target along its direction of travel (or its bearing)."""
+        """Stay FLW_TGT_DST behind the target along its direction of travel (or its bearing): the
+        target's velocity as feed-forward plus FOLLOW_POS_GAIN_1_S on the distance to the follow
+        point. Never back towards a moving target: ahead of the point, it slows down and waits."""
         p = self.p
         speed = math.hypot(target_vel[0], target_vel[1])
         if speed > 0.3:
@@ -54,10 +58,17 @@ class RoverGuidance:
         angle = bearing + math.radians(p["FLW_TGT_FA"])
         goal = (target_ned[0] + p["FLW_TGT_DST"] * math.cos(angle),
                 target_ned[1] + p["FLW_TGT_DST"] * math.sin(angle), 0.0)
-        if self.distance(goal) < 0.5 and speed < 0.3:
+        if speed < 0.3:
+            if self.distance(goal) < 0.5:
+                return Setpoint("hold")
+            return Setpoint("track", target_ned=goal, origin_ned=tuple(self.est.pos),
+                            speed_m_s=min(p["FLW_TGT_MAX_VEL"], 0.5 * self.distance(goal)), stop_at_target=True)
+        vn = target_vel[0] + FOLLOW_POS_GAIN_1_S * (goal[0] - self.est.pos[0])
+        ve = target_vel[1] + FOLLOW_POS_GAIN_1_S * (goal[1] - self.est.pos[1])
+        if vn * target_vel[0] + ve * target_vel[1] <= 0.0:
             return Setpoint("hold")
-        return Setpoint("track", target_ned=goal, origin_ned=tuple(self.est.pos),
-                        speed_m_s=min(p["FLW_TGT_MAX_VEL"], speed + 0.5 * self.distance(goal)), stop_at_target=True)
+        scale = min(1.0, p["FLW_TGT_MAX_VEL"] / max(math.hypot(vn, ve), 1e-9))
+        return self.velocity((vn * scale, ve * scale, 0.0))
 
     def velocity(self, vel_ned, yaw=None):
         return Setpoint("velocity", velocity_ned=tuple(vel_ned), yaw_rad=yaw)
