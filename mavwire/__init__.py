@@ -156,8 +156,11 @@ class Encoder:
     def payload_framer(self, cls):
         """frame(payload): one message of type cls from its payload, packed by the caller in the
         message's wire order (for a message whose fields are mostly constant, packed once)."""
-        extra, sysid, compid = bytes([cls.crc_extra]), self.sysid, self.compid
-        msgid_lo, msgid_hi = cls.id & 0xFFFF, cls.id >> 16
+        return self._framer(bytes([cls.crc_extra]), cls.id)
+
+    def _framer(self, extra, msg_id):
+        sysid, compid = self.sysid, self.compid
+        msgid_lo, msgid_hi = msg_id & 0xFFFF, msg_id >> 16
         header_pack, crc_pack = HEADER.pack, _CRC.pack
 
         def frame(payload):
@@ -170,19 +173,10 @@ class Encoder:
 
     def _make_packer(self, spec):
         pack_payload, to_wire = spec.unpacker.pack, spec.to_wire
-        in_wire_order = spec.cls.fieldnames == spec.cls.ordered_fieldnames and not any(spec.cls.array_lengths)
-        extra, sysid, compid = spec.crc_extra, self.sysid, self.compid
-        msgid_lo, msgid_hi = spec.msg_id & 0xFFFF, spec.msg_id >> 16
-        header_pack, crc_pack = HEADER.pack, _CRC.pack
-
-        def frame(*values):
-            payload = pack_payload(*(values if in_wire_order else to_wire(values)))
-            payload = payload.rstrip(b"\0") or b"\0"                  # MAVLink 2 truncation
-            seq = self.seq
-            self.seq = (seq + 1) & 0xFF
-            header = header_pack(STX_V2, len(payload), 0, 0, seq, sysid, compid, msgid_lo, msgid_hi)
-            return header + payload + crc_pack(_crc16(extra, _crc16(payload, _crc16(header[1:], 0xFFFF))))
-        return frame
+        frame = self._framer(spec.crc_extra, spec.msg_id)
+        if spec.cls.fieldnames == spec.cls.ordered_fieldnames and not any(spec.cls.array_lengths):
+            return lambda *values: frame(pack_payload(*values))
+        return lambda *values: frame(pack_payload(*to_wire(values)))
 
 
 PLANT_TO_AUTOPILOT = (mavlink.MAVLink_hil_sensor_message, mavlink.MAVLink_hil_gps_message,
