@@ -45,7 +45,10 @@ class SimulatorLinkSlot:
         self.period_steps = period_steps                # a HIL_SENSOR every this many world steps
         self.plant_period_steps = max(1, round(world.rate_hz / plant.rate_hz))
         self.label = f"{spec.kind}{index}"
-        self.server = socket.create_server((bind_host, spec.port), reuse_port=False)
+        try:
+            self.server = socket.create_server((bind_host, spec.port), reuse_port=False)
+        except OSError as exc:
+            raise OSError(exc.errno, f"{self.label}'s plant port TCP {bind_host}:{spec.port}: {exc.strerror}") from exc
         self.server.setblocking(False)
         self.conn = None
         self.encoder = self.pack_sensor = self.decoder = None
@@ -68,10 +71,17 @@ class SimulatorLinkSlot:
     # --- connections ------------------------------------------------------------------------
     def accept(self):
         world = self.world
-        conn, addr = self.server.accept()
+        try:
+            conn, addr = self.server.accept()
+        except OSError:
+            return                                  # the client gave up before we took it
         if self.conn is not None:
-            world.log(f"[world] {self.label}: new autopilot connection replaces the old one")
-            self.drop()
+            # One autopilot per vehicle: a second client must not take the plant over (the autopilot
+            # reconnects only after its own connection closed, which the world sees as an EOF first).
+            world.log(f"[world] {self.label}: refused a second connection from {addr[0]}:{addr[1]} "
+                      "(its autopilot is connected)")
+            conn.close()
+            return
         conn.setblocking(False)
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.conn = conn
@@ -105,6 +115,8 @@ class SimulatorLinkSlot:
         if world.tap:
             world.tap(self.index, "in", data)
         for msg in self.decoder.feed(data):
+            if self.conn is None:                # an answer failed and dropped the peer mid-read
+                return
             if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
                 controls = msg.controls
                 total = sum(controls)            # inf - inf and NaN - NaN are NaN: a cheap all-finite test
@@ -138,6 +150,8 @@ class SimulatorLinkSlot:
 
     def _send(self, data: bytes) -> bool:
         world = self.world
+        if self.conn is None:
+            return False
         if world.tap:
             world.tap(self.index, "out", data)
         try:

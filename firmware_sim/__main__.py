@@ -17,6 +17,7 @@ from missions.formats import PlanError, read_any
 from records.tap import TapSender, parse_address
 
 from .autopilot import Autopilot
+from .links import PortInUse
 from .plant_link import PlantLink
 
 
@@ -71,6 +72,8 @@ def main(argv=None):
                        (args.host, 18570 + i), (args.offboard_host, 14540 + i),
                        (args.host, args.offboard_local_port or 14580 + i),
                        (args.host, 5760 + 10 * i), param_file=param_file, log=log)
+    except PortInUse as exc:
+        sys.exit(f"error: {args.vehicle}{sysid}: {exc.strerror}")
     except OSError as exc:
         sys.exit(f"error: cannot open the autopilot's ports ({exc}); is another instance running?")
     tap = attach_tap(ap, args, sysid) if args.tap else None      # before anything is sent

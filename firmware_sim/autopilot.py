@@ -71,6 +71,8 @@ class Autopilot:
         self.commands = CommandService(self)
         self.signing = Signing(f"{param_file}.signing" if param_file else None, log)
         self.framer = Framer(sysid, self.signing)
+        self.framer.on_saturated = self._saturated
+        self.saturated_types = set()     # message types reported once for a field out of range
         self.links = [UdpLink("gcs", gcs_local, gcs_remote, self.framer),
                       UdpLink("offboard", offboard_local, offboard_remote, self.framer)]
         self.tcp = TcpServerLink("tcp", tcp_addr, self.framer)
@@ -141,6 +143,11 @@ class Autopilot:
                 link.heartbeat_going(now)
             link.broadcast_bytes(data)
         self.tcp.broadcast_bytes(data)
+
+    def _saturated(self, msg_type, fields):
+        if msg_type not in self.saturated_types and msg_type != "STATUSTEXT":
+            self.saturated_types.add(msg_type)
+            self.statustext(f"{msg_type}: {', '.join(fields)} out of range, sent saturated", 4)
 
     def bad_frames(self):
         return sum(l.bad_frames for l in self.links) + self.tcp.bad_frames

@@ -11,6 +11,7 @@ from .state import Home
 
 FORCE_ARM_MAGIC = (21196, 2989)   # MAVSDK's and QGC's force values
 OFFBOARD_ENTRY_MAX_AGE_S = 0.5    # a setpoint must be this fresh to enter OFFBOARD (wall clock)
+HOME_ALT_MIN_M, HOME_ALT_MAX_M = -1000.0, 10000.0     # a home outside: a typo or an attack, refused
 
 
 class Commander:
@@ -112,6 +113,8 @@ class Commander:
             return "Set home denied: no position estimate"
         if not (-90 <= lat_deg <= 90 and -180 <= lon_deg <= 180 and math.isfinite(alt_m)):
             return "Set home denied: invalid coordinates"
+        if not HOME_ALT_MIN_M <= alt_m <= HOME_ALT_MAX_M:
+            return f"Set home denied: altitude {alt_m:.0f} m outside {HOME_ALT_MIN_M:.0f} .. {HOME_ALT_MAX_M:.0f} m AMSL"
         ned = tuple(self.est.frame.to_ned(lat_deg, lon_deg, alt_m))
         self.state.home = Home(lat_deg, lon_deg, alt_m, ned)
         self.events.home_changed()

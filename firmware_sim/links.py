@@ -15,13 +15,30 @@ heard from, as PX4 does.
 """
 import math
 import socket
+import struct
 import time
 
+MAX_UDP_PEERS = 16           # clients a UDP link sends to at once (the quietest makes room for a new one)
 PEER_SILENCE_S = 10.0        # a UDP link whose peers are all this silent (wall clock) has no listener
 IP_RECVERR = getattr(socket, "IP_RECVERR", 11)   # Linux value; Python does not export it
 ICMP_SETTLE_S = 0.05         # a HEARTBEAT not bounced within this long reached a bound socket
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from .saturate import saturate
+
+
+class PortInUse(OSError):
+    """A port of this vehicle is bound by another process: said with the port and what it is for."""
+
+
+def bind_or_explain(sock, addr, what):
+    try:
+        sock.bind(addr)
+    except OSError as exc:
+        sock.close()
+        raise PortInUse(exc.errno, f"{what}: {addr[0]}:{addr[1]} is in use by another process "
+                                   f"(another stack on these ports? give this one its own --instance-offset)") from exc
 
 
 def _parser():
@@ -36,11 +53,18 @@ class Framer:
     def __init__(self, sysid, signing=None):
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.signing = signing
+        self.on_saturated = None       # callable(message type, [field names]) after a saturated pack
         if signing:
             signing.configure(self.mav, outgoing=True)
 
     def frame(self, msg) -> bytes:
-        data = msg.pack(self.mav)
+        try:
+            data = msg.pack(self.mav)
+        except (struct.error, OverflowError, TypeError, ValueError):
+            fields = saturate(msg)              # a field out of its wire type's range: the nearest value
+            data = msg.pack(self.mav)
+            if self.on_saturated is not None:
+                self.on_saturated(msg.get_type(), fields)
         self.mav.seq = (self.mav.seq + 1) & 0xFF
         return data
 
@@ -64,8 +88,7 @@ class UdpLink:
         self.name = name
         self.framer = framer
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind(bind_addr)
+        bind_or_explain(self.sock, bind_addr, f"the {name} link (UDP)")
         self.sock.setblocking(False)
         self.default = Peer(self, default_remote)
         self.tap = None             # callable(link_name, "in" | "out", raw bytes): the recorder's copy
@@ -134,6 +157,15 @@ class UdpLink:
                 del self.peers[address]
                 self.heard.pop(address, None)
 
+    def _forget_quietest(self):
+        """Room for a new client in a full peer table: forget the peer heard from longest ago (the
+        default remote stays: it is where clients are expected)."""
+        others = [a for a in self.peers if a != self.default.address]
+        if others:
+            quietest = min(others, key=lambda a: self.heard.get(a, -math.inf))
+            del self.peers[quietest]
+            self.heard.pop(quietest, None)
+
     def broadcast_bytes(self, data):
         for peer in tuple(self.peers.values()):
             self.write(peer, data)
@@ -152,8 +184,8 @@ class UdpLink:
                 return
             peer = self.peers.get(addr)
             if peer is None:
-                if len(self.peers) >= 16:
-                    continue       # refuse to track unbounded peers
+                if len(self.peers) >= MAX_UDP_PEERS:
+                    self._forget_quietest()
                 peer = self.peers[addr] = Peer(self, addr)
             self.heard[addr] = time.monotonic()
             if self.tap:
@@ -169,7 +201,10 @@ class TcpServerLink:
     def __init__(self, name, bind_addr, framer):
         self.name = name
         self.framer = framer
-        self.server = socket.create_server(bind_addr)
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)      # past TIME_WAIT, not a live server
+        bind_or_explain(self.server, bind_addr, f"the {name} link (TCP)")
+        self.server.listen()
         self.server.setblocking(False)
         self.clients = {}          # socket -> Peer
         self.tap = None

@@ -196,7 +196,7 @@ class Telemetry:
         return C.MAVLink_sys_status_message(
             SENSOR_BITS, SENSOR_BITS, self.sensor_health(), int(self.ap.load * 1000),
             int(s.battery_voltage_v * 1000), int(s.battery_current_a * 100), int(round(s.battery_remaining * 100)),
-            0, self.ap.bad_frames(), 0, 0, 0, 0, 0, 0, 0)
+            0, min(self.ap.bad_frames(), 0xFFFF), 0, 0, 0, 0, 0, 0, 0)     # counters saturate, as PX4's
 
     def extended_sys_state(self):
         return C.MAVLink_extended_sys_state_message(C.MAV_VTOL_STATE_UNDEFINED, self.ap.state.landed_state)
