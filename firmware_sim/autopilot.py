@@ -20,7 +20,8 @@ from .commands import CommandService
 from .cycles import HostedCycles, SimulatorCycles
 from .estimator import Estimator
 from .links import Framer, TcpServerLink, UdpLink, all_peers
-from .mission import MissionItem, MissionService
+from .mission import MissionItem, MissionService, check_coordinates
+from .mission_store import MissionStore
 from .navigator import Navigator
 from .params import ParamService, ParamStore
 from .state import VehicleState
@@ -65,6 +66,7 @@ class Autopilot:
         self.guidance = self.profile.make_guidance(self.est, self.params, self.controller, self.clock)
         self.navigator = Navigator(self.state, self.est, self.params, self.missions, self.clock, self,
                                    self.guidance)
+        self.mission_store = MissionStore(f"{param_file}.missions.json" if param_file else None, log)
         self.commander = Commander(self.state, self.est, self.params, self.navigator, self.missions,
                                    self.clock, self, self.allowed_modes())
         self.telemetry = Telemetry(self)
@@ -98,6 +100,7 @@ class Autopilot:
         self.recording = False           # a recorder's tap is attached (it listens to everything)
         self.plant = plant
         self.cycles = HostedCycles(self, plant) if getattr(plant, "hosted", False) else SimulatorCycles(self, plant)
+        self._restore_missions()
 
     def attach_tap(self, tap):
         """Give every link a copy function for recording: tap(link_name, direction, raw_bytes)."""
@@ -199,6 +202,23 @@ class Autopilot:
     def _mission_changed(self, mission_type):
         if mission_type == C.MAV_MISSION_TYPE_MISSION:
             self.navigator.mission_changed()
+        self._store_missions()
+
+    def _store_missions(self):
+        try:
+            self.mission_store.save(self.missions.lists)
+        except OSError as exc:
+            self.statustext(f"Mission storage failed: {exc}; the mission holds until restart", 3)
+
+    def _restore_missions(self):
+        """The lists the vehicle held when it stopped (PX4 keeps them across reboots)."""
+        stored = self.mission_store.load(lambda item: check_coordinates(item) or self.profile.validate_item(item))
+        for mission_type, items in stored.items():
+            self.missions.lists[mission_type] = items
+        if stored.get(C.MAV_MISSION_TYPE_MISSION):
+            self.navigator.mission_changed()
+            self.log(f"[{self.kind}{self.state.sysid}] restored the stored mission "
+                     f"({len(stored[C.MAV_MISSION_TYPE_MISSION])} items)")
 
     def _set_current(self, seq):
         return self.navigator.set_current(seq)
@@ -244,6 +264,7 @@ class Autopilot:
             items.append(item)
         self.missions.lists[C.MAV_MISSION_TYPE_MISSION] = items
         self.navigator.mission_changed()
+        self._store_missions()
 
     # --- GCS messages ---------------------------------------------------------------------------------
     def _for_us(self, msg):

@@ -11,6 +11,7 @@ from pymavlink import mavutil
 
 from tests.conftest import ROOT, start_stack
 from tests.mavclient import Client
+from tests.test_pymavlink_rover import download, upload
 
 M = mavutil.mavlink
 PLAN = os.path.join(ROOT, "missions", "ugv_course9.plan")
@@ -40,11 +41,34 @@ def test_same_seed_same_trajectory_bit_for_bit(tmp_path):
     assert first != other, "a different seed must change the sensor noise and so the trajectory"
 
 
-def test_parameters_persist_across_restart(tmp_path):
+MISSION = [(M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (0, 1, 0, 0), (8, 0, 0)),
+           (M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (2, 1, 0, 0), (8, 8, 0)),
+           (M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_FRAME_MISSION, (0, 0, 0, 0), (0, 0, 0))]
+FENCE = [(M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, M.MAV_FRAME_GLOBAL_INT, (60, 0, 0, 0), (0, 0, 0))]
+
+
+def _stored(gcs, mission_type):
+    return [(m.seq, m.command, m.frame, m.param1, m.param2, m.x, m.y, m.z) for m in download(gcs, mission_type)]
+
+
+def test_parameters_and_missions_persist_across_restart(tmp_path):
+    """PX4 keeps parameters and its mission, fence and rally lists across reboots: a vehicle
+    restarted on the same parameter directory holds what it acknowledged last (not a refused or
+    unfinished upload after it); a mission file it cannot use is set aside, and it starts empty."""
     stack = start_stack(str(tmp_path), offset=34)
     gcs = Client(stack.gcs_url())
     try:
         gcs.wait_heartbeat()
+        gcs.wait_ready()
+        assert upload(gcs, MISSION) == M.MAV_MISSION_ACCEPTED
+        assert upload(gcs, FENCE, mission_type=M.MAV_MISSION_TYPE_FENCE) == M.MAV_MISSION_ACCEPTED
+        bad = MISSION[:1] + [(M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (0, 1, 0, 0),
+                              (80_000, 0, 0))]           # 80 km away: refused, the stored mission stays
+        assert upload(gcs, bad) != M.MAV_MISSION_ACCEPTED
+        assert upload(gcs, MISSION[:2], stop_after=1) is None       # gone mid-upload: the vehicle gives up
+        assert gcs.recv("MISSION_ACK", 8, lambda m: m.type == M.MAV_MISSION_OPERATION_CANCELLED) is not None
+        mission, fence = _stored(gcs, 0), _stored(gcs, M.MAV_MISSION_TYPE_FENCE)
+        assert len(mission) == 3 and len(fence) == 1
         gcs.mav.param_set_send(*gcs.target, b"MPC_XY_CRUISE", 1.25, M.MAV_PARAM_TYPE_REAL32)
         assert gcs.recv("PARAM_VALUE", 2, lambda m: m.param_id == "MPC_XY_CRUISE").param_value == 1.25
         flw = struct.unpack("<f", struct.pack("<i", 2))[0]
@@ -62,6 +86,26 @@ def test_parameters_persist_across_restart(tmp_path):
         gcs.mav.param_request_read_send(*gcs.target, b"FLW_TGT_ALT_M", -1)
         raw = gcs.recv("PARAM_VALUE", 2, lambda m: m.param_id == "FLW_TGT_ALT_M").param_value
         assert struct.unpack("<i", struct.pack("<f", raw))[0] == 2
+        assert _stored(gcs, 0) == mission, "the mission acknowledged before the restart is gone"
+        assert _stored(gcs, M.MAV_MISSION_TYPE_FENCE) == fence
+        assert "restored the stored mission (3 items)" in stack.log()
+    finally:
+        gcs.close()
+        stack.stop()
+    # A damaged mission file: the vehicle says so, keeps the file aside and starts with no mission.
+    stored = [os.path.join(dirpath, f) for dirpath, _, files in os.walk(tmp_path) for f in files
+              if f.endswith(".missions.json")]
+    assert len(stored) == 1
+    with open(stored[0], "r+") as f:
+        f.truncate(40)
+    stack = start_stack(str(tmp_path), offset=34)
+    gcs = Client(stack.gcs_url())
+    try:
+        gcs.wait_heartbeat()
+        assert _stored(gcs, 0) == []
+        assert os.path.exists(stored[0] + ".bad") and "cannot use" in stack.log()
+        gcs.mav.param_request_read_send(*gcs.target, b"MPC_XY_CRUISE", -1)
+        assert gcs.recv("PARAM_VALUE", 2, lambda m: m.param_id == "MPC_XY_CRUISE").param_value == 1.25
     finally:
         gcs.close()
         stack.stop()
