@@ -67,6 +67,8 @@ class Commander:
                                                           mavlink.MAV_LANDED_STATE_UNDEFINED):
             return "Disarming denied: not landed"
         self.state.armed = False
+        if self.state.failsafe == "position":
+            self.state.failsafe = None            # disarmed on the ground: the next flight starts clean
         self.nav.armed_changed(False)
         self.events.arming_changed()
         return None
@@ -140,6 +142,7 @@ class Commander:
             action = {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}[self.p["NAV_DLL_ACT"]]
             self._failsafe(f"GCS data link lost: switching to {action}", action)
             s.failsafe = "datalink"
+        self._position_failsafe()
         level = "critical" if s.battery_remaining < self.p["BAT_CRIT_THR"] else \
             "low" if s.battery_remaining < self.p["BAT_LOW_THR"] else None
         if level and level != self.battery_warned:
@@ -148,6 +151,19 @@ class Commander:
                 self._failsafe("Battery critical: returning to launch", "AUTO.RTL")
             else:
                 self.events.statustext(f"Battery {level}: {s.battery_remaining * 100:.0f}% remaining", 4)
+
+    def _position_failsafe(self):
+        """No position estimate (GPS lost) in a mode that needs one: a helicopter descends level where
+        it is (PX4's Descend), a UGV stops; mode changes that need a position are refused meanwhile."""
+        s = self.state
+        if s.failsafe == "position" or self.est.position_ok or s.mode == "MANUAL":
+            return
+        heli = self.nav.guide.can_fly
+        if heli and self.nav.guide.landed:
+            return
+        self._failsafe("Position estimate lost (no GPS): " + ("descending" if heli else "stopping"),
+                       "AUTO.LAND" if heli else "AUTO.LOITER")
+        s.failsafe = "position"
 
     def _failsafe(self, text, mode):
         self.events.statustext(text, 2)

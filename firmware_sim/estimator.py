@@ -156,6 +156,9 @@ class Estimator:
             self._gps(gps, now_s)
             k.est_history_refresh(self.ptr, self.hist_ptr)
         if now_s - self.last_gps_s > 1.0:
+            if self.position_ok:
+                self.kin_accel = [0.0, 0.0, 0.0]     # nothing measures it now: assume unaccelerated
+                self.last_gps_vel = None
             self.position_ok = False
 
     # --- position ---------------------------------------------------------------------------------

@@ -152,7 +152,11 @@ class Navigator:
             self.setpoint = g.idle()
             self._landed_state(None)
             return self.setpoint
-        step = self._mode_steps.get(s.mode)
+        if s.failsafe == "position":
+            step = self._position_lost_step
+        else:
+            g.level_descent(False)
+            step = self._mode_steps.get(s.mode)
         self.setpoint = step() if step else g.manual(self.manual, s.mode)
         self._landed_state(self.setpoint)
         self._auto_disarm()
@@ -212,6 +216,13 @@ class Navigator:
             self.takeoff_down = None
             self.events.switch_mode("AUTO.LOITER")
         return sp
+
+    def _position_lost_step(self):
+        """Without a position: a helicopter lands level where it is, a UGV stops (commander.py)."""
+        if not self.guide.can_fly:
+            return self.guide.hold(None, None)
+        self.guide.level_descent(True)
+        return self._land_step()
 
     def _land_step(self):
         sp, landed = self.guide.land(None)

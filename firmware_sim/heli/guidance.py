@@ -23,6 +23,7 @@ class HeliGuidance:
         self.trajectory = None
         self.started_s = 0.0
         self.yaw_hold = None
+        self.leveled = False         # level_descent() holds the attitude override
 
     # --- helpers -----------------------------------------------------------------------------
     def _start(self, key, make):
@@ -101,6 +102,16 @@ class HeliGuidance:
                                         self.p["MPC_ACC_UP_MAX"]))
         done = self._elapsed() >= traj.duration and abs(self.est.pos[2] - down_target) < 0.5
         return self._sample(traj, None), done
+
+    def level_descent(self, on: bool):
+        """Fly level instead of holding a position (the horizontal loops are given a level attitude;
+        the altitude loop keeps descending): for landing without a position estimate."""
+        ctl = self.controller
+        if on and not self.leveled:
+            ctl.attitude_setpoint_override = (ctl.roll_trim, 0.0, math.nan)
+        elif not on and self.leveled:
+            ctl.attitude_setpoint_override = None
+        self.leveled = on
 
     def land(self, point=None, target_vel=None):
         """(setpoint, landed): descend over point (or here) until the controller reports touchdown."""

@@ -15,6 +15,9 @@ class RoverGuidance:
         self.controller = controller
         self.held_point = None
 
+    def level_descent(self, on: bool):
+        """A UGV has nothing to level (the helicopter's descent without a position)."""
+
     def idle(self):
         return Setpoint("idle")
 
