@@ -35,10 +35,18 @@ def _enable_failure_injection(gcs):
     assert gcs.recv("PARAM_VALUE", 3, lambda m: m.param_id == "SYS_FAILURE_EN") is not None
 
 
-def _gps_off(gcs):
+def _gps_fails(gcs, action, sub_mode, refused):
+    """The GPS off; the vehicle says it lost its position and does `action` in AUTO/sub_mode, and
+    refuses AUTO/refused meanwhile. Returns the simulated time of the failure."""
     ack = gcs.command(M.MAV_CMD_INJECT_FAILURE, M.FAILURE_UNIT_SENSOR_GPS, M.FAILURE_TYPE_OFF)
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
-    return gcs.recv("ATTITUDE", 2).time_boot_ms / 1000.0
+    lost_at_s = gcs.recv("ATTITUDE", 2).time_boot_ms / 1000.0
+    text = gcs.recv("STATUSTEXT", 5, lambda m: "Position estimate lost" in m.text)
+    assert text is not None and action in text.text
+    assert gcs.recv("HEARTBEAT", 3, lambda m: _mode(m) == (AUTO, sub_mode)) is not None
+    ack = gcs.command(M.MAV_CMD_DO_SET_MODE, 129, AUTO, refused)
+    assert ack.result == M.MAV_RESULT_DENIED, "a mode that needs a position was accepted without one"
+    return lost_at_s
 
 
 def test_helicopter_descends_level_where_it_is_when_the_gps_fails(tmp_path):
@@ -55,12 +63,7 @@ def test_helicopter_descends_level_where_it_is_when_the_gps_fails(tmp_path):
         assert ack.result == M.MAV_RESULT_ACCEPTED
         assert gcs.recv("GLOBAL_POSITION_INT", 40, lambda m: m.relative_alt > 9000) is not None, "no climb to 10 m"
         assert gcs.recv("HEARTBEAT", 20, lambda m: _mode(m) == (AUTO, SUB_LOITER)) is not None
-        lost_at_s = _gps_off(gcs)
-        text = gcs.recv("STATUSTEXT", 5, lambda m: "Position estimate lost" in m.text)
-        assert text is not None and "descending" in text.text
-        assert gcs.recv("HEARTBEAT", 3, lambda m: _mode(m) == (AUTO, SUB_LAND)) is not None
-        ack = gcs.command(M.MAV_CMD_DO_SET_MODE, 129, AUTO, SUB_LOITER)
-        assert ack.result == M.MAV_RESULT_DENIED, "hold without a position was accepted"
+        lost_at_s = _gps_fails(gcs, "descending", SUB_LAND, refused=SUB_LOITER)
         landed = gcs.recv("HEARTBEAT", 60, lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
         assert landed is not None, "the helicopter did not land and disarm without its GPS"
     finally:
@@ -92,12 +95,7 @@ def test_ugv_stops_when_the_gps_fails(tmp_path):
         assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
         assert gcs.command(M.MAV_CMD_DO_SET_MODE, 129, AUTO, SUB_MISSION).result == M.MAV_RESULT_ACCEPTED
         assert gcs.recv("VFR_HUD", 20, lambda m: m.groundspeed > 1.0) is not None, "the UGV never got going"
-        lost_at_s = _gps_off(gcs)
-        text = gcs.recv("STATUSTEXT", 5, lambda m: "Position estimate lost" in m.text)
-        assert text is not None and "stopping" in text.text
-        assert gcs.recv("HEARTBEAT", 3, lambda m: _mode(m) == (AUTO, SUB_LOITER)) is not None
-        ack = gcs.command(M.MAV_CMD_DO_SET_MODE, 129, AUTO, SUB_MISSION)
-        assert ack.result == M.MAV_RESULT_DENIED, "a mission without a position was accepted"
+        lost_at_s = _gps_fails(gcs, "stopping", SUB_LOITER, refused=SUB_MISSION)
         t = gcs.recv("ATTITUDE", 2).time_boot_ms / 1000.0
         deadline = time.monotonic() + 30
         while t < lost_at_s + 10 and time.monotonic() < deadline:

@@ -69,7 +69,9 @@ def test_more_bad_frames_than_the_counter_holds_and_extreme_commands(stack_facto
                     M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_CMD_DO_REPOSITION,
                     M.MAV_CMD_DO_ORBIT, M.MAV_CMD_CONDITION_YAW, M.MAV_CMD_INJECT_FAILURE,
                     M.MAV_CMD_NAV_LAND, M.MAV_CMD_DO_SET_ROI_LOCATION, M.MAV_CMD_MISSION_START,
-                    M.MAV_CMD_DO_SET_MISSION_CURRENT, 31000, 65535]
+                    M.MAV_CMD_DO_SET_MISSION_CURRENT, M.MAV_CMD_GET_HOME_POSITION, M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                    M.MAV_CMD_RUN_PREARM_CHECKS, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, M.MAV_CMD_DO_FOLLOW,
+                    31000, 65535]
         unanswered = []
         for n, command in enumerate(commands):
             for value in EXTREMES:
@@ -132,30 +134,26 @@ def test_a_stranger_on_the_plant_port_is_refused_and_a_second_stack_names_the_po
         assert "refused a second connection" in stack.log()
 
         # A second stack on the very same ports: a clear refusal naming a port, the first flies on.
-        second = subprocess.run(
-            [sys.executable, "-m", "bridge", "up", "--vehicles", "heli", "--speedup", "2", "--plant-link", "mavlink",
-             "--instance-offset", str(stack.offset), "--gcs-port", str(stack.gcs_port + 500),
-             "--param-dir", os.path.join(tmp_path, "params2"), "--duration", "5"],
-            cwd=ROOT, capture_output=True, text=True, timeout=60)
-        out = second.stdout + second.stderr
-        assert second.returncode != 0, out
-        assert f"{4560 + stack.offset}" in out and "in use" in out, out
-        assert "Traceback" not in out, out
-        # The same on the internal plant: there the autopilot's own ports collide.
-        second = subprocess.run(
-            [sys.executable, "-m", "bridge", "up", "--vehicles", "heli", "--speedup", "2",
-             "--instance-offset", str(stack.offset), "--gcs-port", str(stack.gcs_port + 500),
-             "--param-dir", os.path.join(tmp_path, "params3"), "--duration", "5"],
-            cwd=ROOT, capture_output=True, text=True, timeout=60)
-        out = second.stdout + second.stderr
-        assert second.returncode != 0, out
-        assert f"{18570 + stack.offset}" in out and "in use" in out, out
-        assert "Traceback" not in out, out
+        # With the simulator link the world's plant port collides; on the internal plant the autopilot's own.
+        _second_stack_refused(stack, tmp_path / "params2", ("--plant-link", "mavlink"), 4560 + stack.offset)
+        _second_stack_refused(stack, tmp_path / "params3", (), 18570 + stack.offset)
         assert stack.proc.poll() is None
         assert gcs.recv("HEARTBEAT", 3) is not None
         assert "Traceback" not in stack.log(), stack.log()
     finally:
         gcs.close()
+
+
+def _second_stack_refused(stack, param_dir, extra, port):
+    second = subprocess.run(
+        [sys.executable, "-m", "bridge", "up", "--vehicles", "heli", "--speedup", "2", *extra,
+         "--instance-offset", str(stack.offset), "--gcs-port", str(stack.gcs_port + 500),
+         "--param-dir", str(param_dir), "--duration", "5"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60)
+    out = second.stdout + second.stderr
+    assert second.returncode != 0, out
+    assert str(port) in out and "in use" in out, out
+    assert "Traceback" not in out, out
 
 
 def test_more_udp_clients_than_the_peer_table_holds(stack_factory):
