@@ -194,10 +194,8 @@ class HostedPlant:
         gps_due = sensors.gps_due(now_s)
         camera_due = camera is not None and camera.due(now_s)
         battery_due = now_us % 1_000_000 == 0               # 1 Hz, as the world sends it
-        next_battery_s = float(now_us // 1_000_000 + 1)
         if not (gps_due or camera_due or battery_due):
-            self.next_event_s = min(sensors.gps_next_s(), camera.next_s_due() if camera else math.inf,
-                                    next_battery_s)
+            self._plan_next_event(now_us)
             return None
         truth = self.plant.truth
         gps = target = battery = None
@@ -213,9 +211,14 @@ class HostedPlant:
                 target = sensor_messages.message(sensor_messages.landing_target(seen, now_us))
         if battery_due:
             battery = sensor_messages.message(sensor_messages.battery_status(truth))
-        self.next_event_s = min(sensors.gps_next_s(), camera.next_s_due() if camera else math.inf,
-                                next_battery_s)
+        self._plan_next_event(now_us)
         return gps, target, battery
+
+    def _plan_next_event(self, now_us):
+        camera = self.camera
+        next_battery_s = float(now_us // 1_000_000 + 1)
+        self.next_event_s = min(self.sensors.gps_next_s(), camera.next_s_due() if camera else math.inf,
+                                next_battery_s)
 
     # --- the truth, for SITL_EST_TRUTH -----------------------------------------------------------------
     def truth_ned(self):

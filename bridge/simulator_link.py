@@ -68,6 +68,11 @@ class SimulatorLinkSlot:
     def ready(self):
         return self.conn is not None
 
+    @property
+    def known_us(self):
+        """The simulated time of the truth the world holds of it: now (the world steps its plant)."""
+        return self.world.step_count * self.world.cosim_step_us // self.world.cosim_steps
+
     # --- connections ------------------------------------------------------------------------
     def accept(self):
         world = self.world

@@ -289,7 +289,7 @@ class World:
             return b"", 0.0
         decks = b"".join(self._deck_frame(other, deck_frames)
                          for other in self._rovers_near(slot.truth.pos_ned_m, DECK_RANGE_M)
-                         if getattr(other, "known_us", now_us) == now_us and self._near(other, slot))
+                         if other.known_us == now_us and self._near(other, slot))
         docked = self._docked(slot.truth, slot.controls[4], slot.on_ground)
         return decks, CHARGER_POWER_W if docked else 0.0
 
@@ -321,7 +321,7 @@ class World:
         room_m = horizon_m
         for other in self._near_of(other_kind, p, horizon_m):
             q = other.truth.pos_ned_m
-            stale_s = now_s - getattr(other, "known_us", 0) * 1e-6
+            stale_s = now_s - other.known_us * 1e-6
             room_m = min(room_m, math.hypot(p[0] - q[0], p[1] - q[1]) - MAX_CLOSING_M_S * stale_s)
         return max(1, min(BATCH_MAX, int((room_m - DECK_RANGE_M) / (MAX_CLOSING_M_S * step_s))))
 

@@ -13,12 +13,10 @@ class Clock:
     def __init__(self):
         self.sim_s = 0.0
         self.sim_valid = False
-        self.last_sim_wall = None     # wall time of the last HIL_SENSOR
 
     def advance(self, time_usec: int):
         self.sim_s = time_usec * 1e-6
         self.sim_valid = True
-        self.last_sim_wall = time.monotonic()
 
     @staticmethod
     def wall() -> float:

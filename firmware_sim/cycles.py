@@ -31,6 +31,7 @@ class SimulatorCycles:
         self.link = link
         self.pending_gps = None
         self.last_truth = None
+        self.last_sensor_wall = None     # wall time of the last HIL_SENSOR (the simulator is a wall-clock peer)
         self.fd = None                   # the link's socket as watched (it may be closed by now)
 
     @property
@@ -45,7 +46,7 @@ class SimulatorCycles:
                 self.fd = link.sock.fileno()
                 self.ap.watch(self.fd, self.on_readable)
             return True
-        return self.ap.clock.last_sim_wall is not None and now_wall - self.ap.clock.last_sim_wall > PLANT_LOST_AFTER_S
+        return self.last_sensor_wall is not None and now_wall - self.last_sensor_wall > PLANT_LOST_AFTER_S
 
     def on_readable(self):
         link, ap = self.link, self.ap
@@ -70,6 +71,7 @@ class SimulatorCycles:
     def cycle(self, sensor):
         ap = self.ap
         started = time.perf_counter()
+        self.last_sensor_wall = time.monotonic()
         dt = ap.cycle_start(sensor.time_usec)
         wants_truth = bool(ap.params["SITL_EST_TRUTH"])
         if wants_truth != self.link.truth_every_cycle:

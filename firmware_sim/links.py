@@ -18,14 +18,14 @@ import socket
 import struct
 import time
 
+from pymavlink.dialects.v20 import common as mavlink
+
+from .saturate import saturate
+
 MAX_UDP_PEERS = 16           # clients a UDP link sends to at once (the quietest makes room for a new one)
 PEER_SILENCE_S = 10.0        # a UDP link whose peers are all this silent (wall clock) has no listener
 IP_RECVERR = getattr(socket, "IP_RECVERR", 11)   # Linux value; Python does not export it
 ICMP_SETTLE_S = 0.05         # a HEARTBEAT not bounced within this long reached a bound socket
-
-from pymavlink.dialects.v20 import common as mavlink
-
-from .saturate import saturate
 
 
 class PortInUse(OSError):
