@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench sitl clean record-golden
+.PHONY: install demo test bench sitl clean record-golden fuzz
 
 
 $(STAMP): pyproject.toml setup.py
@@ -33,6 +33,11 @@ test: install
 
 bench: install
 	$(PY) -m tests.bench
+
+# The long fuzz run (issue 17): FRAMES frames (default 1,000,000) on each of the GCS, MAVSDK, TCP and
+# plant ports and the X-Plane decoder; fails on a lost process, a traceback or an unacknowledged change.
+fuzz: install
+	$(PY) -m tests.fuzz --frames $(or $(FRAMES),1000000) --seed $(or $(SEED),0)
 
 # Regenerate the golden recordings in tests/data/ (tests/golden.py); commit them with the change
 # that made the old ones wrong.

@@ -1,5 +1,5 @@
 """`python -m bridge up`: start the world and one autopilot process per vehicle, print the
-endpoints, and stop everything cleanly on Ctrl-C or SIGTERM."""
+endpoints, supervise the autopilots (--on-crash), and stop everything cleanly on Ctrl-C or SIGTERM."""
 import argparse
 import math
 import os
@@ -15,6 +15,7 @@ from .launcher import Launcher
 from .plants import xplane_plant
 from .ports import far_offboard, ports_for
 from .sensors import SensorNoise
+from .supervisor import RESTART_WINDOW_S, RESTARTS_MAX, Supervisor
 from .truthlog import TruthLog
 from .vehicles import KINDS
 from .world import VehicleSpec, WindSpec, World
@@ -171,6 +172,10 @@ def build_parser():
                     help="ground-truth rate in the recording [Hz, simulated time] (default 50, 0 = none)")
     xplane_plant.add_arguments(ap)
     ap.add_argument("--param-dir", default=os.path.join("var", "params"), help="where autopilots keep params")
+    ap.add_argument("--on-crash", choices=["restart", "stop"], default="restart",
+                    help="an autopilot that dies while the stack runs: restart it where its vehicle stands, with "
+                         f"its parameters and mission (default; at most {RESTARTS_MAX} times in "
+                         f"{RESTART_WINDOW_S:g} s, then the others fly on without it), or stop the stack (exit 1)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     return ap
 
@@ -192,21 +197,30 @@ def endpoint_table(args):
     return "\n".join(rows)
 
 
-def autopilot_argv(index, spec, args, tap=None):
-    """The vehicle's `python -m firmware_sim` options ("{fd0}": its end of the co-simulation link)."""
+def vehicle_name(args, index):
+    """'vehicle 1 (heli, sysid 2)', as the console names it."""
+    return f"vehicle {index} ({args.vehicles[index]}, sysid {vehicle_ports(args, index).sysid})"
+
+
+def autopilot_argv(index, spec, args, tap=None, resume=None):
+    """The vehicle's `python -m firmware_sim` options ("{fd0}": its end of the co-simulation link).
+    resume: ((north, east, down) [m], yaw [rad]) for a restarted autopilot, whose plant starts where
+    the vehicle stood; it holds its stored mission instead of the preloaded one (no --autostart)."""
     p = vehicle_ports(args, index)
+    north, east, yaw_rad = (*spec.spawn_ned_m[:2], spec.spawn_yaw_rad) if resume is None else \
+        (*resume[0][:2], resume[1])
     argv = ["--vehicle", spec.kind, "--instance", str(p.instance), "--offboard-local-port", str(p.offboard_local),
             "--sysid", str(p.sysid), "--host", args.host, "--sim-host", args.host, "--gcs-port", str(args.gcs_port),
             "--param-file", os.path.join(args.param_dir, f"{spec.kind}-{p.sysid}.json")]
     if spec.hosted:
         wind = args.wind
         argv += ["--plant", "hosted", "--cosim-fd", "{fd0}", "--index", str(index), "--world-seed", str(args.seed),
-                 "--spawn", ",".join(repr(v) for v in (*spec.spawn_ned_m[:2], math.degrees(spec.spawn_yaw_rad))),
+                 "--spawn", ",".join(repr(float(v)) for v in (north, east, math.degrees(yaw_rad))),
                  "--noise", args.noise, "--wind", f"{wind.speed_m_s!r},{wind.dir_from_deg!r},{wind.turbulence}",
                  "--home", ",".join(repr(float(v)) for v in args.home)]
         if args.sensor_rate:
             argv += ["--sensor-rate", repr(args.sensor_rate)]
-    mission = args.missions.get(index)
+    mission = args.missions.get(index) if resume is None else None
     if mission:
         argv += ["--mission", mission] + (["--autostart"] if args.autostart else [])
     if tap:
@@ -222,6 +236,21 @@ def start_recording(world, args):
                             metadata={"seed": args.seed, "speedup": str(args.speedup), "missions": args.missions})
     except OSError as exc:
         sys.exit(f"error: cannot record into {args.record}: {exc}")
+
+
+def wait_until_up(world, supervisor, started, stopping):
+    """Until every autopilot has connected (0), or one died or the deadline passed first (1: said)."""
+    vehicles = len(world.slots)
+    deadline = started + CONNECT_DEADLINE_S + CONNECT_PER_VEHICLE_S * vehicles
+    while not world.all_connected() and not stopping:
+        failure = supervisor.starting_failure()
+        if failure or time.monotonic() > deadline:
+            missing = ", ".join(s.label for s in world.slots if not s.ready)
+            print(f"error: {failure or 'an autopilot did not connect in time'} ({missing} not up)",
+                  file=sys.stderr, flush=True)
+            return 1
+        world._poll(0.2)
+    return 0
 
 
 def main(argv=None):
@@ -267,15 +296,28 @@ def main(argv=None):
     tap = recording.tap_address if recording else None
     started = time.monotonic()
     launcher = Launcher()
-    children = []
-    for i, spec in enumerate(specs):
-        end = world.vehicle_ends.pop(i, None)
-        children.append(launcher.start(autopilot_argv(i, spec, args, tap), [end.fileno()] if end else []))
+    placement = {"core": None}
+
+    def start_vehicle(index, restart):
+        """Vehicle index's autopilot; a restarted one resumes where the world holds its vehicle."""
+        end = world.relink(index) if restart else world.vehicle_ends.pop(index, None)
+        resume = world.resume_pose(index) if restart else None
+        child = launcher.start(autopilot_argv(index, specs[index], args, tap, resume), [end.fileno()] if end else [])
         if end:
             end.close()                           # the vehicle holds it now: its exit closes the link
+        if restart:
+            cores.pin(child.pid, placement["core"])
+        return child
+
+    supervisor = Supervisor(launcher, start_vehicle, [vehicle_name(args, i) for i in range(len(specs))],
+                            world.has_run,
+                            on_crash=args.on_crash, clock_s=lambda: world.time_s,
+                            say=lambda text: print(text, flush=True),             # not a progress line: even --quiet
+                            warn=lambda text: print(text, file=sys.stderr, flush=True))
+    supervisor.start_all()
     # After the recorder has started: it works in parallel, on whatever core is free.
-    core = cores.choose(args.cpu, fast_lockstep=math.isinf(args.speedup), vehicles=len(children))
-    for pid in [0, launcher.server.pid] + [child.pid for child in children]:
+    core = placement["core"] = cores.choose(args.cpu, fast_lockstep=math.isinf(args.speedup), vehicles=len(specs))
+    for pid in [0, launcher.server.pid] + [child.pid for child in supervisor.children()]:
         cores.pin(pid, core)
     truth_log = TruthLog(args.truth_log, world) if args.truth_log else None
     print(endpoint_table(args), flush=True)
@@ -284,24 +326,16 @@ def main(argv=None):
     print(f"world: home {args.home}, seed {args.seed}, speed-up {speed}{placed}; Ctrl-C stops", flush=True)
     code = 0
     try:
-        deadline = started + CONNECT_DEADLINE_S + CONNECT_PER_VEHICLE_S * len(children)
-        while not world.all_connected() and not stopping:
-            if time.monotonic() > deadline or any(c.poll() is not None for c in children):
-                missing = ", ".join(s.label for s in world.slots if not s.ready)
-                print(f"error: an autopilot did not start or connect ({missing})", file=sys.stderr)
-                code = 1
-                break
-            world._poll(0.2)
+        code = wait_until_up(world, supervisor, started, stopping)
         if code == 0:
-            print(f"world: {len(children)} autopilots up in {time.monotonic() - started:.1f} s", flush=True)
-            world.run(duration_s=args.duration, should_stop=lambda: bool(stopping) or
-                      any(c.poll() is not None for c in children),
+            print(f"world: {len(specs)} autopilots up in {time.monotonic() - started:.1f} s", flush=True)
+            world.run(duration_s=args.duration, should_stop=lambda: bool(stopping) or supervisor.check(),
                       progress_every_s=None if args.quiet else 10.0)
-            dead = [c for c in children if c.poll() is not None]
-            if dead and not stopping:
-                print(f"error: autopilot exited with code {dead[0].returncode}", file=sys.stderr)
+            if supervisor.failure and not stopping:
+                print(f"error: {supervisor.failure}", file=sys.stderr, flush=True)
                 code = 1
     finally:
+        children = supervisor.children()
         for child in children:
             if child.poll() is None:
                 child.terminate()

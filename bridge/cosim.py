@@ -36,6 +36,8 @@ vehicle's "plant" link). Step k runs simulated time from k * T to (k + 1) * T, T
                                batch: the world keeps batches short then), else 0
 
 A vehicle between two steps extrapolates the decks over the step (constant speed and yaw rate).
+A vehicle whose process has gone is held still where it last reported (its deck too) until a new
+process takes its place on a new link (CosimSlot.relink) and reports again from the step it joins.
 Positions are float32 on the wire: well under a millimetre within kilometres of home.
 """
 import math
@@ -194,6 +196,7 @@ class CosimSlot:
         self.known_us = 0               # ... of the last report the world has reached (self.truth)
         self.asked_at_wall = 0.0
         self.gone = False
+        self.answered = False           # it has run a granted step: its autopilot is up, not only its plant
         self._deck_framer = None
 
     def _tap(self, direction, data):
@@ -236,6 +239,7 @@ class CosimSlot:
                 extras = self._extras = {}
             elif msg_id == mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
                 self.awaiting = False
+                self.answered = True
                 self.watched = msg.progress == 1
             elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
                 if not self.ready:
@@ -245,7 +249,11 @@ class CosimSlot:
                 extras[msg_id] = msg
 
     def apply(self, time_us):
-        """The reported state of the step that ends at time_us (and of any before it)."""
+        """The reported state of the step that ends at time_us (and of any before it). While no
+        process runs the vehicle, it stands still: what the world holds is known at every step."""
+        if self.gone or not self.ready:
+            self.known_us = time_us
+            return
         t = self.truth
         reports = self.reports
         while reports and reports[0][0] <= time_us:
@@ -278,10 +286,38 @@ class CosimSlot:
 
     def _lost(self, why):
         if not self.gone:
-            self.world.log(f"[world] {self.label}: autopilot {why} at t={self.world.time_s:.2f}s")
+            self.world.log(f"[world] {self.label}: autopilot {why} at t={self.world.time_s:.2f}s; "
+                           "holding the vehicle still where it was")
         self.gone = True
         self.awaiting = False
         self.world.unwatch(self.link.sock)
+        self._hold_still()
+
+    def _hold_still(self):
+        """Where it last reported, at rest, motor off (the decks near it stop with it)."""
+        self.reports.clear()
+        t = self.truth
+        t.vel_ned_m_s, t.omega_body_rad_s = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        self.controls = [0.0] * 16
+        if self.pose is not None:
+            self.pose = Pose(self.pose.time_us, self.pose.pos, (0.0, 0.0, 0.0), self.pose.quat, (0.0, 0.0, 0.0))
+
+    def relink(self):
+        """A new link for the process that takes the vehicle over (it has gone): the world's end is
+        watched; returns the vehicle's end, to hand down. The vehicle joins at the next step granted."""
+        if not self.gone:
+            self._lost("exited")
+        self.link.close()
+        world_end, vehicle_end = socket_pair()
+        self.link = Link(world_end, 0, TO_WORLD, heads={mavlink.MAVLink_odometry_message: ODOMETRY_HEAD_FIELDS})
+        self.link.tap = self._tap
+        now = self.world.step_count // self.world.cosim_steps
+        self.granted_to = now
+        self.reported_us = self.known_us = now * self.world.cosim_step_us
+        self._extras = {}
+        self.ready = self.gone = self.awaiting = self.answered = False
+        self.world.watch(world_end, self.read)
+        return vehicle_end
 
     def close(self):
         if not self.gone:

@@ -129,6 +129,8 @@ class HostedPlant:
         index, step_us, steps = grant.x, grant.y, max(1, int(grant.param2))
         if step_us % self.period_us:
             raise ValueError(f"co-simulation step {step_us} us is not a whole number of {self.period_us} us cycles")
+        if self.step_us is None:          # the first grant: a restarted vehicle joins the world's time late
+            self._sensors_start_at(index * step_us * 1e-6)
         self.step_us = step_us
         plant = self.plant
         if isinstance(plant, HeliPlant):
@@ -143,6 +145,12 @@ class HostedPlant:
         self.report = []
         return Grant(index, index * cycles, steps * cycles, steps, cycles, grant.param3 == 0.0,
                      grant.param4 if math.isfinite(grant.param4) and grant.param4 > 0.0 else 0.0)
+
+    def _sensors_start_at(self, now_s):
+        """The GPS's and the camera's first sample at now_s, not a catch-up from time 0 (a no-op at 0)."""
+        self.sensors.next_gps_s = max(self.sensors.next_gps_s, now_s)
+        if self.camera is not None:
+            self.camera.next_s = max(self.camera.next_s, now_s)
 
     def step_done(self, grant: Grant, cycle: int, controls, armed: bool):
         """A step of the grant ended with this cycle: its ground truth and what changed of the rest

@@ -2,6 +2,9 @@
 that has imported everything once: milliseconds a vehicle instead of an interpreter's start-up, and
 shared pages instead of a copy of every module per vehicle. bridge knows the server only by its
 command line and its control protocol (documented there); it never imports firmware_sim.
+
+The server and every autopilot die with this process, kill -9 included: the server by its death
+signal, the autopilots at the EOF of a pipe whose only write end this process holds (the lifeline).
 """
 import json
 import os
@@ -19,12 +22,15 @@ class Launcher:
     def __init__(self, cwd=None, stdout=None):
         """stdout: where the autopilots print (default: this process's stdout)."""
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        lifeline_r, self.lifeline = os.pipe()          # both ends close-on-exec: only lifeline_r is passed on
         self.server = subprocess.Popen([sys.executable, "-m", "firmware_sim.forkserver",
-                                        "--control-fd", str(theirs.fileno())], pass_fds=[theirs.fileno()], cwd=cwd,
-                                       stdout=stdout)
+                                        "--control-fd", str(theirs.fileno()), "--lifeline-fd", str(lifeline_r)],
+                                       pass_fds=[theirs.fileno(), lifeline_r], cwd=cwd, stdout=stdout)
         theirs.close()
+        os.close(lifeline_r)
         self.control = ours
         self.exits = {}                 # pid -> exit code of the children that ended
+        self.ended = []                 # pids whose exit was filed and not yet taken by take_ended()
         self.collected_at = -1.0
 
     def start(self, argv, fds=()):
@@ -51,7 +57,14 @@ class Launcher:
         reply = json.loads(data)
         if "exit" in reply:
             self.exits[reply["exit"]] = reply["code"]
+            self.ended.append(reply["exit"])
         return reply
+
+    def take_ended(self):
+        """The pids that ended since the last call (exit codes in self.exits), without blocking."""
+        self.collect_exits()
+        ended, self.ended = self.ended, []
+        return ended
 
     def collect_exits(self):
         """File the exit reports waiting, without blocking; at most every EXITS_EVERY_S (the world
@@ -70,6 +83,9 @@ class Launcher:
         except subprocess.TimeoutExpired:
             self.server.kill()
             self.server.wait()
+        if self.lifeline >= 0:
+            os.close(self.lifeline)        # any autopilot still there goes now
+            self.lifeline = -1
 
 
 class Child:

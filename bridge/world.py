@@ -232,6 +232,31 @@ class World:
                 raise TimeoutError(f"autopilots did not connect: {', '.join(missing)}")
             self._poll(0.2)
 
+    # --- supervision: a vehicle's process replaced (bridge up) ---------------------------------------
+    def relink(self, index):
+        """Vehicle `index`'s process has gone and another takes its place. A hosted vehicle is held
+        still meanwhile (cosim.py): returns the new link's vehicle end, to hand to the new process.
+        On the simulator link the world's plant steps on with its motors off and the new process
+        connects to the same port: returns None."""
+        slot = self.slots[index]
+        if not slot.hosted:
+            slot.drop()
+            return None
+        return slot.relink()
+
+    def has_run(self, index) -> bool:
+        """Whether vehicle index's autopilot (since its last relink) has answered a step: it is up,
+        past its start-up (a hosted plant says hello before the autopilot binds its ports)."""
+        slot = self.slots[index]
+        return slot.answered if slot.hosted else slot.replies > 0
+
+    def resume_pose(self, index):
+        """(north, east, down) [m] and yaw [rad] the vehicle last stood at: where a new process
+        starts its plant (at rest; a helicopter on the surface below)."""
+        slot = self.slots[index]
+        t = slot.truth
+        return tuple(t.pos_ned_m), cosim.yaw_of(t.quat_wxyz)
+
     # --- lockstep -----------------------------------------------------------------------------
     def _await(self, waiting, still=lambda s: s.waiting()):
         """Until no slot of `waiting` is still(slot) (default: it has answered), or it left lockstep

@@ -19,7 +19,7 @@ from .commander import Commander
 from .commands import CommandService
 from .cycles import HostedCycles, SimulatorCycles
 from .estimator import Estimator
-from .links import Framer, TcpServerLink, UdpLink, all_peers
+from .links import Framer, TcpServerLink, UdpLink
 from .mission import MissionItem, MissionService, check_coordinates
 from .mission_store import MissionStore
 from .navigator import Navigator
@@ -32,8 +32,8 @@ C = mavlink
 STATUSTEXT_CHUNK = 50
 LISTENED_RECHECK_S = 0.05
 HOUSEKEEPING_BUSY_S = 0.05     # wall clock: plant (re)connection and loss, mission transfer retries
+FAILSAFE_CHECK_PERIOD_S = 0.05  # simulated time
 HOUSEKEEPING_IDLE_S = 0.25     # ... and the 1 Hz HEARTBEAT floor, when nothing else waits on it
-BATTERY_FAULT_REMAINING = 0.12     # what an injected "wrong" battery monitor reports
 
 
 def vehicle_profile(kind):
@@ -97,6 +97,8 @@ class Autopilot:
         self.steps = 0
         self._listened, self._listened_at = False, -1.0
         self.client_watching = False     # a GCS client listens (not only a recorder): see listened()
+        self.handler_failures = {}       # message type -> handlers that raised on it
+        self.next_failsafe_check_s = 0.0
         self.recording = False           # a recorder's tap is attached (it listens to everything)
         self.plant = plant
         self.cycles = HostedCycles(self, plant) if getattr(plant, "hosted", False) else SimulatorCycles(self, plant)
@@ -146,6 +148,12 @@ class Autopilot:
                 link.heartbeat_going(now)
             link.broadcast_bytes(data)
         self.tcp.broadcast_bytes(data)
+
+    def _broadcast_to_all_and(self, peer, msg):
+        """A changed parameter goes to every link (as PX4 does), and again to the client that set it
+        if its link is lossy."""
+        self.broadcast(msg)
+        peer.send_extra_copies(msg)
 
     def _saturated(self, msg_type, fields):
         if msg_type not in self.saturated_types and msg_type != "STATUSTEXT":
@@ -283,9 +291,12 @@ class Autopilot:
         if not self._for_us(msg):
             return
         if kind.startswith("PARAM_"):
-            self.param_service.handle(msg, peer.send, self.broadcast)
+            # Over a lossy link the answers a GCS waits for go out more than once (link_quality.py);
+            # the full list does not: a GCS re-reads the values it missed one by one.
+            reply = peer.send if kind == "PARAM_REQUEST_LIST" else peer.send_important
+            self.param_service.handle(msg, reply, lambda m: self._broadcast_to_all_and(peer, m))
         elif kind.startswith("MISSION_"):
-            self.missions.handle(msg, peer, peer.send)
+            self.missions.handle(msg, peer, peer.send_important)
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             self.commands.handle(msg, peer.send)
         elif kind == "SET_MODE":
@@ -296,6 +307,7 @@ class Autopilot:
             self._offboard_setpoint(msg)
         elif kind == "MANUAL_CONTROL":
             self.navigator.manual = (max(-1.0, min(1.0, msg.x / 1000.0)), max(-1.0, min(1.0, msg.r / 1000.0)))
+            self.commander.manual_last_wall = self.clock.wall()      # for the manual-control-loss failsafe
         elif kind == "PING":
             if msg.target_system == 0:
                 peer.send(C.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
@@ -307,7 +319,7 @@ class Autopilot:
         elif kind == "LANDING_TARGET":
             self.landing_target(msg)
         elif kind == "SETUP_SIGNING":
-            self._setup_signing(msg)
+            self._setup_signing(peer, msg)
 
     def _serve(self, peer, msg):
         """One GCS message. Whatever a message does wrong, the autopilot keeps flying and says so."""
@@ -318,7 +330,23 @@ class Autopilot:
         try:
             self.handle_gcs(peer, msg)
         except Exception as exc:        # noqa: BLE001  (a bug must not take the vehicle down)
-            self.statustext(f"Error handling {msg.get_type()}: {type(exc).__name__}: {exc}", 3)
+            self._handler_failed(peer, msg, exc)
+
+    def _handler_failed(self, peer, msg, exc):
+        """Counted, said once per message type, and answered: the client is not left waiting."""
+        kind = msg.get_type()
+        self.handler_failures[kind] = self.handler_failures.get(kind, 0) + 1
+        if self.handler_failures[kind] == 1:
+            self.statustext(f"Error handling {kind}: {type(exc).__name__}: {exc}", 3)
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        try:
+            if kind in ("COMMAND_LONG", "COMMAND_INT"):
+                peer.send(C.MAVLink_command_ack_message(msg.command, C.MAV_RESULT_FAILED, 0, 0, *source))
+            elif kind.startswith("MISSION_") and kind != "MISSION_ACK":
+                peer.send(C.MAVLink_mission_ack_message(*source, C.MAV_MISSION_ERROR,
+                                                        getattr(msg, "mission_type", 0)))
+        except Exception:               # noqa: BLE001  (a field the answer cannot carry: say nothing more)
+            pass
 
     def _set_mode_message(self, msg):
         if msg.target_system != self.state.sysid:
@@ -365,13 +393,18 @@ class Autopilot:
         self.navigator.offboard = ("position", tuple(pos), vel, yaw) if use_pos else ("velocity", vel, None, yaw)
         self.commander.offboard_last_wall = self.clock.wall()
 
-    def _setup_signing(self, msg):
+    def _setup_signing(self, peer, msg):
+        """Only from this computer (PX4 trusts USB; a loopback peer is our equivalent): a stranger on
+        the network must not set a key and lock the GCS out. While signing is on, only a packet
+        signed with the current key gets here at all (links.py). SETUP_SIGNING has no ACK: a
+        STATUSTEXT says what happened."""
         if msg.target_system != self.state.sysid:
             return
+        if not peer.local:
+            self.statustext("Signing setup refused: SETUP_SIGNING is accepted only from this computer", 4)
+            return
         text = self.signing.setup(msg.secret_key, msg.initial_timestamp)
-        self.signing.configure(self.framer.mav, outgoing=True)
-        for peer in all_peers(self.links, self.tcp):
-            self.signing.configure(peer.parser)
+        self.signing.configure(self.framer.mav)
         self.statustext(text, 5)
 
     def landing_target(self, msg):
@@ -436,7 +469,10 @@ class Autopilot:
         """Home once there is a position, failsafes while armed, --autostart."""
         if self.state.home is None:
             self.commander.ensure_home()
-        if self.state.armed:
+        if self.state.armed and self.clock.sim_s >= self.next_failsafe_check_s:
+            # PX4's commander checks its failsafes at about this rate; every outer step would cost
+            # the flight loop a tenth of its speed.
+            self.next_failsafe_check_s = self.clock.sim_s + FAILSAFE_CHECK_PERIOD_S
             self.commander.check_failsafes()
         if self.autostart:
             self._autostart()
@@ -461,7 +497,7 @@ class Autopilot:
         if msg.battery_remaining >= 0:
             s.battery_remaining = msg.battery_remaining / 100.0
         if self.battery_fault:
-            s.battery_remaining = min(s.battery_remaining, BATTERY_FAULT_REMAINING)
+            s.battery_remaining = min(s.battery_remaining, self.commander.battery_fault_remaining())
 
     def _autostart(self):
         """--autostart: arm and start the stored mission as soon as the vehicle is ready (sim time)."""
@@ -484,10 +520,14 @@ class Autopilot:
         while self.running:
             # Wake for a message, else for the housekeeping when it is due: often while something
             # waits on the wall clock (a mission transfer, the plant coming back), else seldom.
-            busy = self.missions.transfer is not None or not self.state.plant_ok
+            busy = self.missions.busy or not self.state.plant_ok
             every_s = HOUSEKEEPING_BUSY_S if busy else HOUSEKEEPING_IDLE_S
             wait_ms = max(0.0, (last_housekeeping + every_s - time.monotonic()) * 1000.0)
-            for fd, _ in self.poller.poll(wait_ms):
+            ready = self.poller.poll(wait_ms)
+            if len(ready) > 1:          # the plant first: a flooded GCS link must not delay its step
+                plant_fd = getattr(self.cycles, "fd", None)
+                ready.sort(key=lambda event: event[0] != plant_fd)
+            for fd, _ in ready:
                 on_readable = self.watched.get(fd)
                 if on_readable is None:
                     self.poller.unregister(fd)
@@ -499,6 +539,8 @@ class Autopilot:
                 self._check_plant()
                 self.missions.tick()
                 self.telemetry.heartbeat_floor()
+                for link in self.links:
+                    link.expire_peers(now)
         self.close()
 
     def _serve_udp(self, link):
@@ -530,6 +572,7 @@ class Autopilot:
         self.running = False
 
     def close(self):
+        self.signing.close()
         self.cycles.close()
         for link in self.links:
             link.close()

@@ -215,12 +215,16 @@ class CommandService:
             return DENIED, "Failure injection disabled (set SYS_FAILURE_EN=1)"
         unit, kind = int(c.p(1, -1)), int(c.p(2, -1))
         if unit == C.FAILURE_UNIT_SYSTEM_BATTERY and kind in (C.FAILURE_TYPE_OK, C.FAILURE_TYPE_WRONG):
-            # The battery monitor reads wrong: it reports BATTERY_FAULT_REMAINING of charge.
+            # The battery monitor reads wrong: see Commander.battery_fault_remaining (SYS_FAIL_BAT_LVL).
             self.ap.battery_fault = kind == C.FAILURE_TYPE_WRONG
             return ACCEPTED, f"Failure injected: battery {'reads low' if self.ap.battery_fault else 'ok'}"
+        if unit == C.FAILURE_UNIT_SENSOR_GPS and kind == C.FAILURE_TYPE_WRONG:
+            self.ap.est.gps_wrong = True       # the receiver's fixes jump (estimator.GPS_WRONG_OFFSET_M)
+            return ACCEPTED, "Failure injected: GPS position wrong"
         if unit != C.FAILURE_UNIT_SENSOR_GPS or kind not in (C.FAILURE_TYPE_OK, C.FAILURE_TYPE_OFF):
             return UNSUPPORTED
         failed = kind == C.FAILURE_TYPE_OFF
+        self.ap.est.gps_wrong = False
         self.ap.state.gps_failure = failed
         self.ap.est.gps_blocked = failed
         if failed:

@@ -10,6 +10,10 @@
   rotated to NED and corrected by GPS (horizontal, and vertical blended with the barometer). GPS
   arrives late (its latency); the innovation is formed against the estimate of that moment and the
   correction applied now, which is exact for this linear filter up to the latency's own drift.
+- GPS innovation check (EKF2's): a fix whose horizontal position innovation is beyond EKF2_GPS_P_GATE
+  standard deviations of its innovation variance is not fused (its velocity still is), and is counted;
+  after GPS_RESET_AFTER_S of nothing but rejected fixes the horizontal position resets to the GPS, as
+  EKF2 does when its GPS fusion has failed that long. A GPS that jumps does not drag the estimate.
 
 The per-sample arithmetic (alignment, attitude filter, prediction, barometer, history) is compiled
 (firmware_sim/c/estimator.c) and runs for every sensor sample; this class keeps the GPS handling,
@@ -23,6 +27,9 @@ from . import kernels as k
 from .frames import LocalFrame, quat_to_euler
 
 GPS_DELAY_S = 0.1
+GPS_RESET_AFTER_S = 7.0         # EKF2's reset_timeout_max: rejected this long, the GPS is believed
+GPS_WRONG_OFFSET_M = 50.0       # an injected wrong GPS reports fixes this far north of the truth
+NO_MEASUREMENT = 1e6            # a variance that makes a measurement count for nothing (estimator.c)
 
 
 def _vector(first, count, as_tuple=False):
@@ -87,6 +94,10 @@ class Estimator:
         self.epv_m = 99.0
         self.satellites = 0
         self.gps_blocked = False        # failure injection: the GPS driver reports nothing
+        self.gps_wrong = False          # failure injection: its fixes are GPS_WRONG_OFFSET_M off
+        self.gps_rejected_since = None  # sim time of the first of the rejected fixes in a row
+        self.gps_rejections = 0         # fixes the innovation check rejected, in all
+        self.on_event = None            # callable(text, severity) for what the GCS should hear
         self.last_gps_vel = None            # (time, vel) of the previous fix
         self.truth_origin = None            # SITL_EST_TRUTH in-process: the frame's origin in the plant's NED
         self.refresh_params()
@@ -188,15 +199,56 @@ class Estimator:
             self.vel = [gps.vn / 100.0, gps.ve / 100.0, gps.vd / 100.0]
             return
         meas = self.frame.to_ned(lat, lon, alt)
+        if self.gps_wrong:
+            meas = (meas[0] + GPS_WRONG_OFFSET_M, meas[1], meas[2])
         vel = (gps.vn / 100.0, gps.ve / 100.0, gps.vd / 100.0)
         self._kinematic_accel(vel, now_s)
         past = self._state_at(now_s - GPS_DELAY_S)
         r_pos_h = max(self.eph_m, 0.3) ** 2 * 0.25
         r_pos_v = max(self.epv_m, 0.5) ** 2 * 0.25
+        innov = [meas[axis] - past[0][axis] for axis in range(3)]
+        fuse_h = self._gps_gate(innov, r_pos_h, now_s)
         for axis in range(3):
             r_pos = r_pos_v * 4 if axis == 2 else r_pos_h     # vertical trusts the baro more
-            self._correct(axis, meas[axis] - past[0][axis], vel[axis] - past[1][axis], r_pos, 0.1 ** 2)
+            if axis < 2 and not fuse_h:
+                innov[axis], r_pos = 0.0, NO_MEASUREMENT
+            self._correct(axis, innov[axis], vel[axis] - past[1][axis], r_pos, 0.1 ** 2)
         self.position_ok = self.eph_m <= self.params["COM_POS_FS_EPH"]
+
+    def _gps_gate(self, innov, r_pos, now_s):
+        """EKF2's innovation consistency check of the horizontal position; True to fuse it."""
+        cov, gate = self.s, self.params["EKF2_GPS_P_GATE"]
+        ratio = max(innov[0] ** 2 / (cov[k.EST_COV] + r_pos), innov[1] ** 2 / (cov[k.EST_COV + 3] + r_pos))
+        if ratio <= gate * gate:
+            if self.gps_rejected_since is not None:
+                self.gps_rejected_since = None
+                self._event("GPS position accepted again", 6)
+            return True
+        self.gps_rejections += 1
+        if self.gps_rejected_since is None:
+            self.gps_rejected_since = now_s
+            self._event(f"GPS position rejected: innovation {math.hypot(innov[0], innov[1]):.0f} m beyond "
+                        f"EKF2_GPS_P_GATE ({gate:g} SD)", 4)
+        elif now_s - self.gps_rejected_since >= GPS_RESET_AFTER_S:
+            self._reset_horizontal(innov[0], innov[1], r_pos)
+            self.gps_rejected_since = None
+            self._event(f"Estimator position reset to GPS after {GPS_RESET_AFTER_S:g} s of rejected fixes", 4)
+        return False
+
+    def _reset_horizontal(self, d_north, d_east, variance):
+        """Move the horizontal position (and its history, which later fixes are compared with) by the
+        innovation, with the GPS's variance."""
+        pos = self.pos
+        self.pos = [pos[0] + d_north, pos[1] + d_east, pos[2]]
+        self.hist[:, 1] += d_north
+        self.hist[:, 2] += d_east
+        for axis in (0, 1):
+            self.s[k.EST_COV + 3 * axis:k.EST_COV + 3 * axis + 2] = (variance, 0.0)
+        self._view = None
+
+    def _event(self, text, severity):
+        if self.on_event is not None:
+            self.on_event(text, severity)
 
     def _kinematic_accel(self, vel, now_s):
         """Acceleration from successive GPS velocities, smoothed (it is ~0.15 s late, which the

@@ -13,6 +13,7 @@ unconnected socket with IP_RECVERR; a remote that never answers with ICMP counts
 the fallback is PX4's behaviour. Once streams flow they go to the default remote and to every peer
 heard from, as PX4 does.
 """
+import ipaddress
 import math
 import socket
 import struct
@@ -20,12 +21,19 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from .link_quality import LinkQuality
 from .saturate import saturate
 
 MAX_UDP_PEERS = 16           # clients a UDP link sends to at once (the quietest makes room for a new one)
 PEER_SILENCE_S = 10.0        # a UDP link whose peers are all this silent (wall clock) has no listener
 IP_RECVERR = getattr(socket, "IP_RECVERR", 11)   # Linux value; Python does not export it
 ICMP_SETTLE_S = 0.05         # a HEARTBEAT not bounced within this long reached a bound socket
+UDP_PEER_EXPIRY_S = 30.0     # a client silent this long is forgotten (the default remote stays)
+# Work per wake-up for one link, so a flood of valid frames cannot starve the flight loop: about a
+# millisecond of message handling, after which the plant and the other links get their turn.
+UDP_DATAGRAMS_PER_WAKE = 32
+TCP_BYTES_PER_WAKE = 4096
+TCP_BACKLOG_BYTES = 1 << 20  # a TCP client this far behind (seconds of telemetry) has stopped reading
 
 
 class PortInUse(OSError):
@@ -55,9 +63,11 @@ class Framer:
         self.signing = signing
         self.on_saturated = None       # callable(message type, [field names]) after a saturated pack
         if signing:
-            signing.configure(self.mav, outgoing=True)
+            signing.configure(self.mav)
 
     def frame(self, msg) -> bytes:
+        if self.mav.signing.sign_outgoing:      # the clock's time, not pymavlink's count (signing.py)
+            self.mav.signing.timestamp = self.signing.next_timestamp()
         try:
             data = msg.pack(self.mav)
         except (struct.error, OverflowError, TypeError, ValueError):
@@ -70,17 +80,40 @@ class Framer:
 
 
 class Peer:
-    """One remote endpoint: where replies go, with its own parser (which checks signatures)."""
+    """One remote endpoint: where replies go, with its own parser. `local`: it is on this computer
+    (a loopback address), the only kind of peer trusted with SETUP_SIGNING."""
 
-    def __init__(self, link, address):
+    def __init__(self, link, address, host):
         self.link = link
         self.address = address
+        self.local = _is_loopback(host)
+        self.quality = LinkQuality()
         self.parser = _parser()
-        if link.framer.signing:
-            link.framer.signing.configure(self.parser)
 
     def send(self, msg):
         self.link.write(self, self.link.framer.frame(msg))
+
+    def send_important(self, msg):
+        """A transfer handshake (mission, parameter): as many copies as the link's loss needs."""
+        data = self.link.framer.frame(msg)
+        for _ in range(self.quality.copies()):
+            self.link.write(self, data)
+
+    def send_if_lossy(self, msg):
+        """Copies of a message that only a lossy link needs again (a repeated final MISSION_ACK)."""
+        copies = self.quality.copies()
+        if copies > 1:
+            data = self.link.framer.frame(msg)
+            for _ in range(copies):
+                self.link.write(self, data)
+
+    def send_extra_copies(self, msg):
+        """More copies of a reply that already went out once (a broadcast PARAM_VALUE)."""
+        extra = self.quality.copies() - 1
+        if extra:
+            data = self.link.framer.frame(msg)
+            for _ in range(extra):
+                self.link.write(self, data)
 
 
 class UdpLink:
@@ -90,7 +123,7 @@ class UdpLink:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         bind_or_explain(self.sock, bind_addr, f"the {name} link (UDP)")
         self.sock.setblocking(False)
-        self.default = Peer(self, default_remote)
+        self.default = Peer(self, default_remote, default_remote[0])
         self.tap = None             # callable(link_name, "in" | "out", raw bytes): the recorder's copy
         self.peers = {default_remote: self.default}
         self.heard = {}             # address -> wall time the peer last sent us something
@@ -157,6 +190,13 @@ class UdpLink:
                 del self.peers[address]
                 self.heard.pop(address, None)
 
+    def expire_peers(self, now_wall):
+        """Forget the clients silent for UDP_PEER_EXPIRY_S: they get no more telemetry."""
+        for address, heard_at in list(self.heard.items()):
+            if now_wall - heard_at > UDP_PEER_EXPIRY_S and address != self.default.address:
+                self.peers.pop(address, None)
+                del self.heard[address]
+
     def _forget_quietest(self):
         """Room for a new client in a full peer table: forget the peer heard from longest ago (the
         default remote stays: it is where clients are expected)."""
@@ -171,8 +211,9 @@ class UdpLink:
             self.write(peer, data)
 
     def receive(self):
-        """Yield (peer, message) for every datagram waiting."""
-        while True:
+        """Yield (peer, message) for the datagrams waiting, at most UDP_DATAGRAMS_PER_WAKE of them: a
+        flood waits for the next wake-up, after the plant has had its turn."""
+        for _ in range(UDP_DATAGRAMS_PER_WAKE):
             try:
                 data, addr = self.sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
@@ -186,11 +227,12 @@ class UdpLink:
             if peer is None:
                 if len(self.peers) >= MAX_UDP_PEERS:
                     self._forget_quietest()
-                peer = self.peers[addr] = Peer(self, addr)
+                peer = self.peers[addr] = Peer(self, addr, addr[0])
             self.heard[addr] = time.monotonic()
             if self.tap:
                 self.tap(self.name, "in", data)
             for msg in _parse(peer, data, self):
+                peer.quality.observe((msg.get_srcSystem(), msg.get_srcComponent()), msg.get_seq())
                 yield peer, msg
 
     def close(self):
@@ -207,16 +249,46 @@ class TcpServerLink:
         self.server.listen()
         self.server.setblocking(False)
         self.clients = {}          # socket -> Peer
+        self.unsent = {}           # socket -> bytes its client has not taken yet
         self.tap = None
         self.bad_frames = 0
 
     def write(self, peer, data):
+        """Never waits: what the client's socket cannot take now waits in its backlog, and a client
+        that stops reading for good is dropped rather than stalling the autopilot."""
         if self.tap:
             self.tap(self.name, "out", data)
+        conn = peer.address
+        backlog = self.unsent.get(conn)
+        if backlog is not None:
+            backlog += data
+            if len(backlog) > TCP_BACKLOG_BYTES:
+                self._drop(conn)
+            else:
+                self._flush(conn)
+            return
         try:
-            peer.address.sendall(data)
+            sent = conn.send(data)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
         except OSError:
-            self._drop(peer.address)
+            self._drop(conn)
+            return
+        if sent < len(data):
+            self.unsent[conn] = bytearray(data[sent:])
+
+    def _flush(self, conn):
+        backlog = self.unsent[conn]
+        try:
+            sent = conn.send(backlog)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self._drop(conn)
+            return
+        del backlog[:sent]
+        if not backlog:
+            del self.unsent[conn]
 
     def listened(self, now_wall=None) -> bool:
         return bool(self.clients)
@@ -227,37 +299,37 @@ class TcpServerLink:
 
     def accept(self):
         try:
-            conn, _ = self.server.accept()
+            conn, (peer_host, *_) = self.server.accept()
         except OSError:
             return None
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        conn.setblocking(True)
-        conn.settimeout(0.5)       # a stuck client must not stall the autopilot for long
-        self.clients[conn] = Peer(self, conn)
+        conn.setblocking(False)
+        self.clients[conn] = Peer(self, conn, peer_host)
         return conn
 
     def receive_from(self, conn):
         peer = self.clients.get(conn)
         if peer is None:
             return
+        if conn in self.unsent:
+            self._flush(conn)
         try:
-            conn.setblocking(False)
-            data = conn.recv(65536)
+            data = conn.recv(TCP_BYTES_PER_WAKE)
         except (BlockingIOError, InterruptedError):
             return
         except OSError:
             data = b""
-        finally:
-            if conn in self.clients:
-                conn.settimeout(0.5)
         if not data:
             self._drop(conn)
             return
         if self.tap:
             self.tap(self.name, "in", data)
-        yield from ((peer, m) for m in _parse(peer, data, self))
+        for msg in _parse(peer, data, self):
+            peer.quality.observe((msg.get_srcSystem(), msg.get_srcComponent()), msg.get_seq())
+            yield peer, msg
 
     def _drop(self, conn):
+        self.unsent.pop(conn, None)
         if self.clients.pop(conn, None) is not None:
             try:
                 conn.close()
@@ -282,8 +354,6 @@ def _parse(peer, data, link):
     except Exception:       # pymavlink raises on some malformed input even in robust mode
         link.bad_frames += 1
         peer.parser = _parser()
-        if link.framer.signing:
-            link.framer.signing.configure(peer.parser)
         return []
     good = []
     for m in msgs:
@@ -291,4 +361,14 @@ def _parse(peer, data, link):
             link.bad_frames += 1
         else:
             good.append(m)
+    signing = link.framer.signing
+    if signing is not None and signing.key is not None:     # one test per datagram while signing is off
+        good = [m for m in good if signing.accept(m)]
     return good
+
+
+def _is_loopback(host):
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"

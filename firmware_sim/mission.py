@@ -10,8 +10,12 @@ from dataclasses import dataclass, replace
 from pymavlink.dialects.v20 import common as mavlink
 
 MAX_ITEMS = 1000
-TRANSFER_TIMEOUT_S = 0.5        # wall clock: the peer runs on it
-TRANSFER_RETRIES = 6
+# Wall clock, as the GCS runs on it; PX4's figures. The vehicle re-asks for a missing item well within
+# the GCS's own wait for a request (QGroundControl gives up after 1.5 s without one), and gives up
+# itself after a silence longer than a GCS's retry cycle for one item (MAVSDK: 6 x 0.5 s).
+TRANSFER_REREQUEST_S = 0.25
+TRANSFER_GIVE_UP_S = 5.0
+ACK_REPEAT_AFTER_S = 0.15       # over a lossy link the final MISSION_ACK goes out once more (QGC never re-asks)
 GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                  mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 TYPE_NAMES = {mavlink.MAV_MISSION_TYPE_MISSION: "mission", mavlink.MAV_MISSION_TYPE_FENCE: "fence",
@@ -100,8 +104,8 @@ class _Transfer:
     expected: int
     items: list
     use_int: bool = True
-    last_activity: float = 0.0
-    retries: int = 0
+    last_heard: float = 0.0         # wall time of the partner's last item
+    last_request: float = 0.0       # wall time of our last MISSION_REQUEST
 
 
 class MissionService:
@@ -121,6 +125,12 @@ class MissionService:
         self.statustext = statustext
         self.transfer: _Transfer | None = None
         self.last_done = None   # (partner, type, last seq) of the last finished upload, for late retries
+        self.ack_repeat = None  # (partner, peer, MISSION_ACK, wall time due) of the last finished upload
+
+    @property
+    def busy(self):
+        """Something waits on the wall clock: a transfer, or the repeat of its final ACK."""
+        return self.transfer is not None or self.ack_repeat is not None
 
     # --- dispatch ----------------------------------------------------------------------------
     def handle(self, msg, link, reply):
@@ -136,6 +146,8 @@ class MissionService:
             "MISSION_SET_CURRENT": self._on_set_current,
             "MISSION_ACK": lambda m, l, r: None,     # end of a download; nothing to do
         }.get(msg.get_type())
+        if self.ack_repeat is not None and self.ack_repeat[0] == self._partner(msg):
+            self.ack_repeat = None          # the client has moved on: a late ACK would only confuse it
         if handler:
             handler(msg, link, reply)
 
@@ -172,7 +184,7 @@ class MissionService:
             return
         self.transfer = None
         if msg.count == 0:
-            self._commit(msg, reply, mission_type, [])
+            self._commit(msg, link, reply, mission_type, [])
             return
         self._start(msg, link, reply, mission_type, 0, msg.count - 1)
 
@@ -190,12 +202,14 @@ class MissionService:
         self._start(msg, link, reply, mission_type, start, end)
 
     def _start(self, msg, link, reply, mission_type, first, last):
+        now = self.clock.wall()
         self.transfer = _Transfer(self._partner(msg), link, mission_type, first, last, first, [],
-                                  last_activity=self.clock.wall())
+                                  last_heard=now)
         self._request_next(reply)
 
     def _request_next(self, reply):
         t = self.transfer
+        t.last_request = self.clock.wall()
         cls = mavlink.MAVLink_mission_request_int_message if t.use_int else mavlink.MAVLink_mission_request_message
         reply(cls(*t.partner, t.expected, t.mission_type))
 
@@ -207,10 +221,12 @@ class MissionService:
             if self.last_done == (self._partner(msg), mission_type, msg.seq):
                 self._ack(reply, msg, mavlink.MAV_MISSION_ACCEPTED, mission_type)
             return
-        t.last_activity = self.clock.wall()
-        t.retries = 0
+        now = t.last_heard = self.clock.wall()
         if msg.seq != t.expected:
-            self._request_next(reply)       # duplicate or ahead: ask again for the one we need
+            # Ahead, or a copy of one we have (the GCS retried, or our request went out twice): ask
+            # again for the one we need, but not for every copy of a burst.
+            if msg.seq > t.expected or now - t.last_request >= TRANSFER_REREQUEST_S / 2:
+                self._request_next(reply)
             return
         item = MissionItem.from_message(msg)
         item = replace(item, mission_type=mission_type)
@@ -232,9 +248,9 @@ class MissionService:
         else:
             new_list = list(self.lists[mission_type])
             new_list[t.first:t.last + 1] = t.items
-        self._commit(msg, reply, mission_type, new_list)
+        self._commit(msg, link, reply, mission_type, new_list)
 
-    def _commit(self, msg, reply, mission_type, items):
+    def _commit(self, msg, link, reply, mission_type, items):
         problem = self.validate_plan(mission_type, items) if items else None
         if problem is not None:
             result, reason = problem
@@ -243,24 +259,30 @@ class MissionService:
             return
         self.lists[mission_type] = [replace(it, seq=i) for i, it in enumerate(items)]
         self.last_done = (self._partner(msg), mission_type, len(items) - 1)
-        self._ack(reply, msg, mavlink.MAV_MISSION_ACCEPTED, mission_type)
-        self.on_changed(mission_type)
+        self.on_changed(mission_type)       # stored (and persisted) before the ACK says so
+        ack = mavlink.MAVLink_mission_ack_message(*self._partner(msg), mavlink.MAV_MISSION_ACCEPTED,
+                                                  mission_type)
+        reply(ack)
+        self.ack_repeat = (self._partner(msg), link, ack, self.clock.wall() + ACK_REPEAT_AFTER_S)
 
     def tick(self):
-        """Re-request a lost item, and give up on a vanished client (old list kept)."""
+        """Re-request a lost item, give up on a vanished client (old list kept), repeat a final ACK."""
+        now = self.clock.wall()
+        if self.ack_repeat is not None and now >= self.ack_repeat[3]:
+            _, peer, ack, _ = self.ack_repeat
+            self.ack_repeat = None
+            peer.send_if_lossy(ack)
         t = self.transfer
-        if t is None or self.clock.wall() - t.last_activity < TRANSFER_TIMEOUT_S:
+        if t is None:
             return
-        t.retries += 1
-        t.last_activity = self.clock.wall()
-        if t.retries > TRANSFER_RETRIES:
+        if now - t.last_heard > TRANSFER_GIVE_UP_S:
             self.transfer = None
             self.statustext(f"{TYPE_NAMES[t.mission_type].capitalize()} upload timed out; "
                             "stored list unchanged", 4)
             t.link.send(mavlink.MAVLink_mission_ack_message(
                 *t.partner, mavlink.MAV_MISSION_OPERATION_CANCELLED, t.mission_type))
-            return
-        self._request_next(t.link.send)
+        elif now - t.last_request >= TRANSFER_REREQUEST_S:
+            self._request_next(t.link.send_important)
 
     # --- download, clear, current ----------------------------------------------------------------
     def _on_request_list(self, msg, link, reply):

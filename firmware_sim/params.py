@@ -55,13 +55,33 @@ COMMON_PARAMS = [
     fparam("FLW_TGT_RS", 0.1, 0.0, 1.0, "follow-me target position filter responsiveness"),
     fparam("FLW_TGT_MAX_VEL", 5.0, 0.0, 20, "follow-me maximum orbit velocity [m/s]"),
     iparam("FLW_TGT_ALT_M", 0, 0, 2, "follow-me altitude mode: 0 constant, 1 terrain, 2 track target"),
+    # --- failsafes: PX4's names, ranges, defaults and action numbers (README "Failsafes") -----------
     fparam("COM_OF_LOSS_T", 1.0, 0.0, 60, "offboard setpoint timeout [s, wall clock]"),
-    iparam("COM_OBL_RC_ACT", 0, 0, 6, "offboard-loss action: 0 hold (loiter), 1 RTL, 2 land"),
+    iparam("COM_OBL_RC_ACT", 0, 0, 7, "offboard-loss action: 0 position, 1 altitude, 2 stabilized (each: "
+           "position control on the sticks while MANUAL_CONTROL streams, else hold), 3 return, 4 land, "
+           "5 hold, 6 terminate, 7 disarm"),
     fparam("COM_DL_LOSS_T", 10.0, 5.0, 300, "GCS data-link loss timeout [s, wall clock]"),
-    iparam("NAV_DLL_ACT", 0, 0, 3, "data-link loss action: 0 none, 1 hold, 2 RTL, 3 land"),
+    iparam("NAV_DLL_ACT", 0, 0, 6, "data-link loss action: 0 none, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm"),
+    fparam("COM_RC_LOSS_T", 0.5, 0.0, 35, "manual control (MANUAL_CONTROL) loss timeout [s, wall clock]"),
+    iparam("NAV_RCL_ACT", 2, 1, 7, "manual-control loss action (once MANUAL_CONTROL was in use, in a manual "
+           "mode): 1 hold, 2 return, 3 land, 5 terminate, 6 disarm, 7 hold without a failsafe"),
     fparam("COM_POS_FS_EPH", 5.0, 0.5, 50, "horizontal accuracy needed to arm and fly [m]"),
-    fparam("BAT_LOW_THR", 0.15, 0.05, 0.5, "battery low warning threshold (fraction)"),
-    fparam("BAT_CRIT_THR", 0.07, 0.01, 0.5, "battery critical threshold (fraction)"),
+    fparam("BAT_LOW_THR", 0.15, 0.12, 0.4, "battery low threshold (fraction): a warning"),
+    fparam("BAT_CRIT_THR", 0.07, 0.05, 0.1, "battery critical threshold (fraction): COM_LOW_BAT_ACT"),
+    fparam("BAT_EMERGEN_THR", 0.05, 0.03, 0.07, "battery emergency threshold (fraction): COM_LOW_BAT_ACT"),
+    iparam("COM_LOW_BAT_ACT", 0, 0, 3, "battery failsafe: 0 warning, 1 return (an older PX4's), 2 land, "
+           "3 return at critical, land at emergency"),
+    iparam("SYS_FAIL_BAT_LVL", 0, 0, 3, "an injected wrong battery reads just below the threshold of: "
+           "1 low, 2 critical, 3 emergency; 0 a fixed 12%"),
+    iparam("GF_ACTION", 2, 0, 5, "geofence breach action: 0 none, 1 warning, 2 hold, 3 return, "
+           "4 terminate (motors off), 5 land"),
+    fparam("GF_MAX_HOR_DIST", 0.0, 0, 10000, "geofence: maximum horizontal distance from home [m], 0 = off"),
+    fparam("GF_MAX_VER_DIST", 0.0, 0, 10000, "geofence: maximum height above home [m], 0 = off"),
+    iparam("FD_FAIL_R", 60, 0, 180, "failure detector: roll limit [deg], 0 = off (in flight: motors off)"),
+    iparam("FD_FAIL_P", 60, 0, 180, "failure detector: pitch limit [deg], 0 = off"),
+    fparam("FD_FAIL_R_TTRI", 0.3, 0.02, 5, "failure detector: time beyond FD_FAIL_R that is a failure [s]"),
+    fparam("FD_FAIL_P_TTRI", 0.3, 0.02, 5, "failure detector: time beyond FD_FAIL_P that is a failure [s]"),
+    fparam("EKF2_GPS_P_GATE", 5.0, 1.0, 100, "estimator: GPS position innovation gate [standard deviations]"),
     iparam("COM_ARM_WO_GPS", 0, 0, 1, "allow arming without a GPS fix"),
     iparam("SITL_EST_TRUTH", 0, 0, 1, "estimator: 1 = use the plant's ground truth (debugging only)"),
     fparam("ATT_W_ACC", 0.2, 0.0, 2.0, "attitude filter: accelerometer correction gain [1/s]"),

@@ -29,6 +29,8 @@ CAPABILITIES = (C.MAV_PROTOCOL_CAPABILITY_MISSION_INT | C.MAV_PROTOCOL_CAPABILIT
                 C.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | C.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 MAX_WALL_RATE_HZ = 50.0
 WALL_BURST_S = 2.0                    # the bucket: a second's batch of steps at 2x passes whole
+# HEARTBEAT system_status while a failsafe's action is in force (Commander names its cause); else CRITICAL.
+FAILSAFE_STATUS = {"battery emergency": C.MAV_STATE_EMERGENCY, "terminated": C.MAV_STATE_FLIGHT_TERMINATION}
 FLIGHT_SW_VERSION = 0x010F00FF        # reported as PX4 1.15.0 release: QGC's PX4 plugin needs >= 1.4.1
 
 DEFAULT_RATES_HZ = {
@@ -167,7 +169,7 @@ class Telemetry:
         if not s.plant_ok and self.ap.cycles.connected_once:
             status = C.MAV_STATE_CRITICAL
         elif s.failsafe:
-            status = C.MAV_STATE_CRITICAL
+            status = FAILSAFE_STATUS.get(s.failsafe, C.MAV_STATE_CRITICAL)
         else:
             status = C.MAV_STATE_ACTIVE if s.armed else C.MAV_STATE_STANDBY
         self.last_heartbeat_wall = time.monotonic()
@@ -180,21 +182,27 @@ class Telemetry:
             healthy |= (C.MAV_SYS_STATUS_SENSOR_3D_GYRO | C.MAV_SYS_STATUS_SENSOR_3D_ACCEL |
                         C.MAV_SYS_STATUS_SENSOR_3D_MAG | C.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE |
                         C.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-            if e.gps_fix and not s.gps_failure:
+            if e.gps_fix and not s.gps_failure and e.gps_rejected_since is None:
                 healthy |= C.MAV_SYS_STATUS_SENSOR_GPS
             if e.attitude_ok and e.position_ok:
                 healthy |= C.MAV_SYS_STATUS_AHRS
         if s.battery_remaining >= self.ap.params["BAT_CRIT_THR"]:
             healthy |= C.MAV_SYS_STATUS_SENSOR_BATTERY
-        healthy |= C.MAV_SYS_STATUS_GEOFENCE
+        if self.ap.commander.geofence.check(self.ap.clock.sim_s) is None:
+            healthy |= C.MAV_SYS_STATUS_GEOFENCE
         if self.ap.commander.prearm_failure() is None:
             healthy |= C.MAV_SYS_STATUS_PREARM_CHECK
+        if self.ap.commander.manual_fresh(self.ap.clock.wall()):
+            healthy |= C.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
         return healthy
 
     def sys_status(self):
         s = self.ap.state
+        present = SENSOR_BITS
+        if self.ap.commander.manual_last_wall is not None:    # a joystick (MANUAL_CONTROL) is the RC
+            present |= C.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
         return C.MAVLink_sys_status_message(
-            SENSOR_BITS, SENSOR_BITS, self.sensor_health(), int(self.ap.load * 1000),
+            present, present, self.sensor_health(), int(self.ap.load * 1000),
             int(s.battery_voltage_v * 1000), int(s.battery_current_a * 100), int(round(s.battery_remaining * 100)),
             0, min(self.ap.bad_frames(), 0xFFFF), 0, 0, 0, 0, 0, 0, 0)     # counters saturate, as PX4's
 

@@ -63,7 +63,9 @@ def start_stack(tmp_path, vehicles=("rover",), speedup="4", extra=(), offset=Non
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     stack = Stack(offset, list(vehicles), proc, log_path, gcs_port)
     deadline = time.monotonic() + 20
-    while "autopilot connected" not in stack.log():
+    # Every autopilot has said it is up (its GCS sockets are bound: the world's "connected" comes
+    # before that on the internal plant) and the world has them all.
+    while not (stack.log().count("] autopilot up:") >= len(vehicles) and "autopilots up in" in stack.log()):
         if proc.poll() is not None or time.monotonic() > deadline:
             stack.stop()
             raise RuntimeError(f"stack did not come up:\n{stack.log()}")

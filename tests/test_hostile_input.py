@@ -12,10 +12,12 @@ world, and a refusal says why.
 - more UDP clients than the peer table holds: the newest still gets answers.
 """
 import math
+import multiprocessing
 import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 
 from pymavlink import mavutil
@@ -175,3 +177,107 @@ def test_more_udp_clients_than_the_peer_table_holds(stack_factory):
         for c in clients:
             c.close()
         gcs.close()
+
+
+def _flood(port, stop, sent):
+    """Valid frames as fast as the vehicle takes them: HEARTBEATs, parameter reads, unknown commands,
+    from a client that reads what comes back (in a thread of its own, as a GCS would). Run in a
+    process of its own, so the test's own GCS connection is not starved of the interpreter."""
+    conn = socket.create_connection(("127.0.0.1", port), timeout=2)
+    mav = M.MAVLink(None, srcSystem=77, srcComponent=190)
+    burst = b"".join(
+        mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav)
+        + mav.param_request_read_encode(0, 0, b"", i % 50).pack(mav)
+        + mav.command_long_encode(0, 0, 31000, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav)
+        for i in range(100))
+
+    def read():
+        try:
+            while conn.recv(65536):
+                pass
+        except OSError:
+            pass
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        while not stop.is_set():
+            conn.sendall(burst)
+            sent.value += 300
+    except OSError:
+        pass                        # dropped by the vehicle: the flood is over
+    finally:
+        conn.shutdown(socket.SHUT_RDWR)
+        conn.close()
+        reader.join(2)
+
+
+def _steady_telemetry(gcs, messages=20):
+    """Until GLOBAL_POSITION_INT has come at its 10 Hz for a while (its first seconds may be batched:
+    the world learns only then that a client watches)."""
+    deadline, steady, last = time.monotonic() + 20, 0, time.monotonic()
+    while steady < messages:
+        assert time.monotonic() < deadline, "no steady position telemetry"
+        assert gcs.recv("GLOBAL_POSITION_INT", 3) is not None
+        now = time.monotonic()
+        steady = steady + 1 if now - last < 0.3 else 0
+        last = now
+
+
+def test_a_valid_frame_flood_on_the_tcp_port_does_not_stall_the_flight(stack_factory):
+    stack = stack_factory(vehicles=("rover",), speedup="1")
+    gcs = Client(stack.gcs_url())
+    try:
+        gcs.wait_heartbeat()
+        processes = multiprocessing.get_context("fork")
+        stop, sent = processes.Event(), processes.Value("q", 0)
+        flooder = processes.Process(target=_flood, args=(5760 + 10 * stack.offset, stop, sent), daemon=True)
+        _steady_telemetry(gcs)
+        first = gcs.recv("GLOBAL_POSITION_INT", 3)
+        wall0, gaps, last_wall, last = time.monotonic(), [], time.monotonic(), first
+        flooder.start()
+        while time.monotonic() - wall0 < 4.0:
+            msg = gcs.recv("GLOBAL_POSITION_INT", 3)
+            assert msg is not None, "position telemetry stopped under the flood"
+            now = time.monotonic()
+            gaps.append(now - last_wall)
+            last_wall, last = now, msg
+        stop.set()
+        flooder.join(5)
+        sent = sent.value
+        simulated_s = (last.time_boot_ms - first.time_boot_ms) / 1000.0
+        rate = simulated_s / (last_wall - wall0)
+        # Under the flood the vehicle keeps (nearly) real time and its telemetry flowing: before the
+        # per-wake-up bound, 0.01-0.11x and gaps of up to 6.8 s.
+        print(f"flood: {sent} frames in {last_wall - wall0:.1f} s, simulated time at {rate:.2f}x, "
+              f"longest telemetry gap {max(gaps):.2f} s")
+        assert sent > 10_000, f"the flood sent only {sent} frames"
+        assert rate > 0.5, f"simulated time ran at {rate:.2f}x real time under a flood of {sent} frames"
+        assert max(gaps) < 1.0, f"position telemetry (10 Hz) paused {max(gaps):.2f} s"
+        assert stack.proc.poll() is None and "Traceback" not in stack.log(), stack.log()
+    finally:
+        gcs.close()
+
+
+def test_a_silent_udp_client_is_forgotten_and_the_default_remote_stays():
+    """In-process, over real sockets: a UDP link's peer table forgets a client silent for
+    UDP_PEER_EXPIRY_S (the link is given the time: waiting 30 s would only slow the suite)."""
+    from firmware_sim import links
+
+    link = links.UdpLink("gcs", ("127.0.0.1", 0), ("127.0.0.1", 9), links.Framer(1))
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    client.bind(("127.0.0.1", 0))
+    try:
+        mav = M.MAVLink(None, srcSystem=250, srcComponent=190)
+        client.sendto(mav.heartbeat_encode(M.MAV_TYPE_GCS, 0, 0, 0, 0).pack(mav), link.sock.getsockname())
+        time.sleep(0.1)
+        assert [m.get_type() for _, m in link.receive()] == ["HEARTBEAT"]
+        address = client.getsockname()
+        assert address in link.peers
+        heard = time.monotonic()
+        link.expire_peers(heard + links.UDP_PEER_EXPIRY_S / 2)
+        assert address in link.peers, "forgotten before its silence was long enough"
+        link.expire_peers(heard + links.UDP_PEER_EXPIRY_S + 1)
+        assert address not in link.peers and ("127.0.0.1", 9) in link.peers
+    finally:
+        client.close()
+        link.close()

@@ -1,9 +1,11 @@
 """A MAVLink-agnostic UDP relay between the vehicles and a GCS that can cut one vehicle's link for a
-while: a real network fault on real sockets, for the planner's link-loss tests.
+while, or drop a share of the datagrams both ways (a bad radio, seeded): real network faults on real
+sockets, for the planner's link-loss tests and the lossy-transfer tests.
 
 Vehicles send to `listen_port`; each vehicle's traffic goes on to the GCS from a socket of its own,
 so the GCS still sees one address per vehicle; replies go back the same way.
 """
+import random
 import select
 import socket
 import threading
@@ -11,7 +13,7 @@ import time
 
 
 class Relay:
-    def __init__(self, listen_port, gcs_port):
+    def __init__(self, listen_port, gcs_port, loss_probability=0.0, seed=0):
         self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.front.bind(("127.0.0.1", listen_port))
         self.gcs = ("127.0.0.1", gcs_port)
@@ -19,6 +21,8 @@ class Relay:
         self.sysid_of = {}        # vehicle address -> MAVLink system id (from its frames)
         self.cut = {}             # sysid -> wall time the cut ends
         self.dropped = 0
+        self.loss_probability = loss_probability
+        self.rng = random.Random(seed)
         self.running = True
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -28,7 +32,9 @@ class Relay:
 
     def _is_cut(self, addr):
         end = self.cut.get(self.sysid_of.get(addr))
-        return end is not None and time.monotonic() < end
+        if end is not None and time.monotonic() < end:
+            return True
+        return self.loss_probability > 0 and self.rng.random() < self.loss_probability
 
     def _run(self):
         while self.running:
