@@ -215,7 +215,8 @@ def autopilot_argv(index, spec, args, tap=None, resume=None):
     if spec.hosted:
         wind = args.wind
         argv += ["--plant", "hosted", "--cosim-fd", "{fd0}", "--index", str(index), "--world-seed", str(args.seed),
-                 "--spawn", ",".join(repr(float(v)) for v in (north, east, math.degrees(yaw_rad))),
+                 # One token: a value starting with "-" (a spawn south or west of the origin) is no option.
+                 "--spawn=" + ",".join(repr(float(v)) for v in (north, east, math.degrees(yaw_rad))),
                  "--noise", args.noise, "--wind", f"{wind.speed_m_s!r},{wind.dir_from_deg!r},{wind.turbulence}",
                  "--home", ",".join(repr(float(v)) for v in args.home)]
         if args.sensor_rate:

@@ -7,6 +7,8 @@ one poll loop, so no locks and a deterministic order.
 import math
 from collections import deque
 import select
+import shutil
+import tempfile
 import time
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -17,9 +19,13 @@ from . import modes
 from .clock import Clock
 from .commander import Commander
 from .commands import CommandService
+from .component_metadata import METADATA_DIR, ComponentMetadata
 from .cycles import HostedCycles, SimulatorCycles
 from .estimator import Estimator
+from .flight_log import FlightLog
+from .ftp import FtpServer
 from .links import Framer, TcpServerLink, UdpLink
+from .log_service import LogService
 from .mission import MissionItem, MissionService, check_coordinates
 from .mission_store import MissionStore
 from .navigator import Navigator
@@ -34,6 +40,7 @@ LISTENED_RECHECK_S = 0.05
 HOUSEKEEPING_BUSY_S = 0.05     # wall clock: plant (re)connection and loss, mission transfer retries
 FAILSAFE_CHECK_PERIOD_S = 0.05  # simulated time
 HOUSEKEEPING_IDLE_S = 0.25     # ... and the 1 Hz HEARTBEAT floor, when nothing else waits on it
+PARAM_LIST_POLL_MS = 2.0       # wall clock: the wake-up while a parameter list is being sent
 
 
 def vehicle_profile(kind):
@@ -58,6 +65,15 @@ class Autopilot:
         self.params = ParamStore(self.profile.PARAMS, param_file, log)
         self.param_service = ParamService(self.params)
         self.state = VehicleState(kind, sysid, self.profile.MAV_TYPE)
+        # MAVLink FTP's sandbox beside the parameters (a temporary one without them), holding the
+        # component metadata, which clients may read but not change.
+        self.ftp_temp = None if param_file else tempfile.mkdtemp(prefix=f"coopsitl-ftp-{kind}{sysid}-")
+        ftp_root = f"{param_file}.ftp" if param_file else self.ftp_temp
+        self.ftp = FtpServer(ftp_root, read_only=(METADATA_DIR,))
+        self.metadata = ComponentMetadata(self.ftp.root, self.params.defs, kind)
+        self.flight_log = FlightLog(self, f"{param_file}.logs" if param_file else None)
+        self.log_service = LogService(self.flight_log)
+        self.controls = [0.0] * 16       # the outputs the loops wrote last (for the flight log)
         self.est = Estimator(self.params)
         self.missions = MissionService(self.clock, self.profile.validate_item, self.validate_plan,
                                        self._mission_changed, self._set_current, self._mission_current,
@@ -165,6 +181,7 @@ class Autopilot:
 
     def statustext(self, text, severity=6):
         self.log(f"[{self.kind}{self.state.sysid}] {text}")
+        self.flight_log.text(text, severity)
         chunks = [text[i:i + STATUSTEXT_CHUNK] for i in range(0, len(text), STATUSTEXT_CHUNK)] or [""]
         if len(chunks) > 1:
             self.statustext_id = self.statustext_id % 65535 + 1   # one id per long text
@@ -174,10 +191,17 @@ class Autopilot:
 
     def mode_changed(self):
         self.broadcast(self.telemetry.heartbeat())      # at once: QGC and MAVSDK watch for it
+        self.broadcast(self.telemetry.current_mode())   # CURRENT_MODE: on any change (MAVLink standard modes)
+        self.flight_log.status_changed()
 
     def arming_changed(self):
+        armed = self.state.armed
+        if armed:
+            self.flight_log.armed_changed(True)         # a log per flight: it holds the "Armed" too
         self.broadcast(self.telemetry.heartbeat())
-        self.statustext("Armed" if self.state.armed else "Disarmed", 6)
+        self.statustext("Armed" if armed else "Disarmed", 6)
+        if not armed:
+            self.flight_log.armed_changed(False)
 
     def home_changed(self):
         msg = self.telemetry.home_position()
@@ -315,11 +339,13 @@ class Autopilot:
             if msg.tc1 == 0:
                 peer.send(C.MAVLink_timesync_message(int(self.clock.sim_s * 1e9), msg.ts1))
         elif kind == "FILE_TRANSFER_PROTOCOL":
-            self._ftp_nak(msg, peer)
+            self._ftp(msg, peer)
         elif kind == "LANDING_TARGET":
             self.landing_target(msg)
         elif kind == "SETUP_SIGNING":
             self._setup_signing(peer, msg)
+        elif kind.startswith("LOG_"):
+            self.log_service.handle(msg, peer)
 
     def _serve(self, peer, msg):
         """One GCS message. Whatever a message does wrong, the autopilot keeps flying and says so."""
@@ -434,21 +460,11 @@ class Autopilot:
             fixes.popleft()
         self.navigator.landing_target = (ned, now, _trend(fixes))
 
-    def _ftp_nak(self, msg, peer):
-        """No MAVLink FTP server: NAK at once so MAVProxy falls back to the parameter protocol.
-        Closing sessions (opcodes 1, 2) is acknowledged: there is nothing to close."""
-        payload = bytes(msg.payload)
-        seq = int.from_bytes(payload[0:2], "little")
-        opcode = payload[3] if len(payload) > 3 else 0
-        reply = bytearray(251)
-        reply[0:2] = ((seq + 1) & 0xFFFF).to_bytes(2, "little")
-        reply[2] = payload[2] if len(payload) > 2 else 0
-        if opcode in (1, 2):                          # TerminateSession, ResetSessions -> ACK
-            reply[3], reply[5] = 128, opcode
-        else:                                         # FileNotFound for opens, else UnknownCommand
-            reply[3], reply[4], reply[5], reply[12] = 129, 1, opcode, 10 if opcode in (4, 5) else 7
-        peer.send(C.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(),
-                                                           list(reply)))
+    def _ftp(self, msg, peer):
+        """MAVLink FTP (ftp.py): the replies go to the client that asked, on its link."""
+        client = (msg.get_srcSystem(), msg.get_srcComponent())
+        for reply in self.ftp.handle(bytes(msg.payload), client):
+            peer.send(C.MAVLink_file_transfer_protocol_message(0, *client, reply))
 
     # --- the control cycle's Python part (cycles.py runs it) -------------------------------------
     def cycle_start(self, time_usec):
@@ -476,6 +492,8 @@ class Autopilot:
             self.commander.check_failsafes()
         if self.autostart:
             self._autostart()
+        if self.clock.sim_s >= self.flight_log.next_due_s:
+            self.flight_log.sample(self.clock.sim_s)
 
     def navigate(self):
         """The navigator's setpoint, where the controller's outer loops will read it."""
@@ -483,6 +501,7 @@ class Autopilot:
             self.setpoint = self.navigator.update()
 
     def controls_changed(self, controls):
+        self.controls = controls
         self.state.throttle = sum(controls[:4]) / 4 if self.kind == "rover" else (controls[3] + 1) / 2
 
     def account_load(self, busy_s, simulated_s):
@@ -520,9 +539,12 @@ class Autopilot:
         while self.running:
             # Wake for a message, else for the housekeeping when it is due: often while something
             # waits on the wall clock (a mission transfer, the plant coming back), else seldom.
-            busy = self.missions.busy or not self.state.plant_ok
+            busy = self.missions.busy or not self.state.plant_ok or self.log_service.sending
             every_s = HOUSEKEEPING_BUSY_S if busy else HOUSEKEEPING_IDLE_S
             wait_ms = max(0.0, (last_housekeeping + every_s - time.monotonic()) * 1000.0)
+            if self.param_service.sending:      # a parameter list goes out in paced bursts (params.py)
+                self.param_service.pump()
+                wait_ms = min(wait_ms, PARAM_LIST_POLL_MS)
             ready = self.poller.poll(wait_ms)
             if len(ready) > 1:          # the plant first: a flooded GCS link must not delay its step
                 plant_fd = getattr(self.cycles, "fd", None)
@@ -534,6 +556,8 @@ class Autopilot:
                 else:
                     on_readable()
             now = time.monotonic()
+            if self.log_service.sending:       # a bounded share of a log download per wake-up
+                self.log_service.tick(now)
             if now - last_housekeeping >= HOUSEKEEPING_BUSY_S:
                 last_housekeeping = now
                 self._check_plant()
@@ -572,6 +596,11 @@ class Autopilot:
         self.running = False
 
     def close(self):
+        self.ftp.close()
+        if self.ftp_temp:
+            shutil.rmtree(self.ftp_temp, ignore_errors=True)
+        self.flight_log.close()
+        self.log_service.close()
         self.signing.close()
         self.cycles.close()
         for link in self.links:

@@ -15,8 +15,11 @@ ACCEPTED, DENIED, UNSUPPORTED, FAILED = (C.MAV_RESULT_ACCEPTED, C.MAV_RESULT_DEN
 TEMPORARILY_REJECTED = C.MAV_RESULT_TEMPORARILY_REJECTED
 RELATIVE_FRAMES = (C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 # Messages QGC and MAVSDK ask for that we do not implement: say so at once, they move on.
-# AVAILABLE_MODES, COMPONENT_METADATA, COMPONENT_INFORMATION, PROTOCOL_VERSION (not in pymavlink's dialect)
-KNOWN_UNSUPPORTED_REQUESTS = {435, 397, 395, 300}
+KNOWN_UNSUPPORTED_REQUESTS = set()
+AVAILABLE_MODES_ID = 435          # REQUEST_MESSAGE param2: 0 all modes, else the 1-based mode index
+MAV_CMD_REQUEST_PROTOCOL_VERSION = 519
+PROTOCOL_VERSION_ID = 300         # protocol_messages.py (not in pymavlink's dialect)
+COMPONENT_METADATA, COMPONENT_INFORMATION = 397, 395      # component_metadata.py (not in pymavlink's dialect)
 
 
 @dataclass
@@ -64,6 +67,7 @@ class CommandService:
             h.MAV_CMD_REQUEST_MESSAGE: self.request_message,
             h.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda c: self._send_message(h.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
             h.MAV_CMD_GET_HOME_POSITION: lambda c: self._send_message(h.MAVLINK_MSG_ID_HOME_POSITION),
+            MAV_CMD_REQUEST_PROTOCOL_VERSION: lambda c: self._send_message(PROTOCOL_VERSION_ID),
             h.MAV_CMD_RUN_PREARM_CHECKS: self.run_prearm_checks,
             h.MAV_CMD_INJECT_FAILURE: self.inject_failure,
             h.MAV_CMD_CONDITION_YAW: self.condition_yaw,
@@ -139,6 +143,8 @@ class CommandService:
         if c.frame in RELATIVE_FRAMES and math.isfinite(c.alt_m) and self.ap.state.home:
             alt = c.alt_m + self.ap.state.home.alt_m
         ned = est.frame.to_ned(lat, lon, alt)
+        if not math.isfinite(c.lat_deg) and not math.isfinite(c.lon_deg):     # pause: hold where it can stop
+            ned = (*self.ap.navigator.braking_point()[:2], ned[2])
         if math.hypot(ned[0], ned[1]) > max(self.ap.params["MIS_DIST_1WP"], 1.0) * 10:
             return DENIED, "Reposition denied: target too far away"
         speed = c.p(1)
@@ -186,8 +192,10 @@ class CommandService:
 
     def set_message_interval(self, c):
         msg_id, interval = int(c.p(1, -1)), c.p(2, 0)
-        if not self.ap.telemetry.set_interval(msg_id, interval):
-            return UNSUPPORTED
+        refusal = self.ap.telemetry.interval_refusal(msg_id, interval)
+        if refusal is not None:
+            return refusal
+        self.ap.telemetry.set_interval(msg_id, interval)
         return ACCEPTED
 
     def get_message_interval(self, c):
@@ -199,9 +207,30 @@ class CommandService:
         msg_id = int(c.p(1, -1))
         if msg_id in KNOWN_UNSUPPORTED_REQUESTS:
             return UNSUPPORTED
+        if msg_id in (COMPONENT_METADATA, COMPONENT_INFORMATION):
+            return self._component_metadata(msg_id)
         if msg_id == C.MAVLINK_MSG_ID_PARAM_VALUE:
             return UNSUPPORTED
+        if msg_id == AVAILABLE_MODES_ID:
+            return self.available_modes(int(c.p(2, 0)))
         return self._send_message(msg_id)
+
+    def _component_metadata(self, msg_id):
+        """Where the general metadata file is (MAVLink FTP) and its CRC; it lists the parameter file."""
+        boot_ms = int(self.ap.clock.sim_s * 1000)
+        metadata = self.ap.metadata
+        self._after_ack.append(metadata.component_metadata(boot_ms) if msg_id == COMPONENT_METADATA
+                               else metadata.component_information(boot_ms))
+        return ACCEPTED
+
+    def available_modes(self, index):
+        """One AVAILABLE_MODES per mode (index 0), or the one asked for."""
+        count = len(self.ap.allowed_modes())
+        if not 0 <= index <= count:
+            return DENIED, f"Available modes: no mode {index} (the vehicle has {count})"
+        for i in range(1, count + 1) if index == 0 else (index,):
+            self._after_ack.append(self.ap.telemetry.available_modes(i))
+        return ACCEPTED
 
     def run_prearm_checks(self, c):
         if self.ap.state.armed:

@@ -12,6 +12,11 @@ class Main(IntEnum):
     STABILIZED = 7
 
 
+class PosctlSub(IntEnum):
+    POSCTL = 0
+    ORBIT = 1
+
+
 class AutoSub(IntEnum):
     READY = 1
     TAKEOFF = 2
@@ -28,6 +33,7 @@ class AutoSub(IntEnum):
 MODES = {
     "MANUAL": (Main.MANUAL, 0),
     "POSCTL": (Main.POSCTL, 0),
+    "POSCTL.ORBIT": (Main.POSCTL, PosctlSub.ORBIT),        # DO_ORBIT (PX4's Orbit mode)
     "AUTO.TAKEOFF": (Main.AUTO, AutoSub.TAKEOFF),
     "AUTO.LOITER": (Main.AUTO, AutoSub.LOITER),
     "AUTO.MISSION": (Main.AUTO, AutoSub.MISSION),
@@ -49,7 +55,7 @@ def encode(name: str) -> int:
 def decode(main: int, sub: int) -> str | None:
     """Mode name for a (main, sub) pair, or None if we do not know it. AUTO with sub 0 is unknown."""
     for name, (m, s) in MODES.items():
-        if m == main and (s == sub or (m != Main.AUTO and sub == 0)):
+        if m == main and (s == sub or (m not in (Main.AUTO, Main.POSCTL) and sub == 0)):
             return name
     return None
 

@@ -23,7 +23,10 @@ DO_COMMANDS = {C.MAV_CMD_DO_CHANGE_SPEED, C.MAV_CMD_DO_SET_HOME, C.MAV_CMD_DO_JU
 POSITION_ITEMS = (C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_NAV_LOITER_UNLIM,
                   C.MAV_CMD_NAV_LOITER_TURNS, C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_TAKEOFF)
 FOLLOW_TARGET_TIMEOUT_S = 2.5     # wall clock: the target's sender runs on it
+FOLLOW_FLOOR_M = 2.0              # follow-me never brings a helicopter lower than this above home
 LANDING_TARGET_TIMEOUT_S = 1.0    # wall clock
+ORBIT_HEIGHT_TOL_M = 0.5          # DO_ORBIT's altitude: reached within this before the circle begins
+ORBIT_FOREVER_TURNS = 1000.0      # an orbit lasts until the mode changes
 
 NO_MISSION, NOT_STARTED, ACTIVE, PAUSED, COMPLETE = (C.MISSION_STATE_NO_MISSION, C.MISSION_STATE_NOT_STARTED,
                                                      C.MISSION_STATE_ACTIVE, C.MISSION_STATE_PAUSED,
@@ -44,7 +47,7 @@ class Navigator:
         self.cruise_speed = None    # from DO_CHANGE_SPEED / DO_REPOSITION, cleared with a new mission
         self.hold_target = None     # NED point of the hold (AUTO.LOITER) mode
         self.hold_yaw = None
-        self.orbit = None           # (centre, radius, speed) while AUTO.LOITER orbits (DO_ORBIT)
+        self.orbit = None           # (centre, radius, speed, altitude down) in POSCTL.ORBIT (DO_ORBIT)
         self.roi = None             # NED point to face (DO_SET_ROI_LOCATION)
         self.item_started_s = None  # time the current item's position was reached
         self.leg_origin = None
@@ -65,7 +68,8 @@ class Navigator:
         self._mode_steps = {"AUTO.MISSION": self._mission_step, "AUTO.LOITER": self._hold_step,
                             "AUTO.RTL": self._rtl_step, "AUTO.TAKEOFF": self._takeoff_step,
                             "AUTO.LAND": self._land_step, "AUTO.PRECLAND": self._precland_step,
-                            "AUTO.FOLLOW_TARGET": self._follow_step, "OFFBOARD": self._offboard_step}
+                            "AUTO.FOLLOW_TARGET": self._follow_step, "OFFBOARD": self._offboard_step,
+                            "POSCTL.ORBIT": self._orbit_step}
 
     # --- mission bookkeeping ---------------------------------------------------------------------
     def mission_changed(self):
@@ -128,11 +132,7 @@ class Navigator:
             self.events.current_changed()
 
     def mode_reselected(self, mode):
-        """The mode asked for is the one flying: for hold that means "stop here" (e.g. after DO_ORBIT)."""
-        if mode == "AUTO.LOITER" and self.orbit is not None:
-            self.orbit = None
-            self.hold_target = tuple(self.est.pos)
-            self.hold_yaw = self.est.euler[2]
+        """The mode asked for is the one flying: nothing changes (a new DO_ORBIT sets its own circle)."""
 
     def reposition(self, ned, yaw_rad=None):
         self.hold_target = tuple(ned)
@@ -141,8 +141,23 @@ class Navigator:
         if yaw_rad is not None and math.isfinite(yaw_rad):
             self.hold_yaw = yaw_rad
 
-    def start_orbit(self, centre, radius, speed):
-        self.orbit = (tuple(centre), radius, speed)
+    def braking_point(self):
+        """Where the vehicle comes to rest from its ground speed at the planned deceleration: PX4's
+        pause holds there, rather than turning back to where the pause was asked."""
+        vn, ve = self.est.vel[0], self.est.vel[1]
+        north, east, down = self.est.pos
+        speed = math.hypot(vn, ve)
+        if speed < 0.05:
+            return (north, east, down)
+        decel = self.p["MPC_ACC_HOR"] if self.guide.can_fly else self.p["RO_DECEL_LIM"]
+        ahead = speed / (2.0 * decel)           # the braking distance over the speed
+        return (north + vn * ahead, east + ve * ahead, down)
+
+    def start_orbit(self, centre, radius, speed, down):
+        """The circle of POSCTL.ORBIT: it climbs or descends to `down` first, where it is."""
+        self.orbit = (tuple(centre), radius, speed, down)
+        self.phase = "orbit-height" if abs(self.est.pos[2] - down) > ORBIT_HEIGHT_TOL_M else None
+        self.hold_target = (self.est.pos[0], self.est.pos[1], down)
 
     # --- per-step ---------------------------------------------------------------------------------
     def update(self) -> Setpoint:
@@ -201,11 +216,19 @@ class Navigator:
 
     # --- modes ------------------------------------------------------------------------------------
     def _hold_step(self):
-        if self.orbit is not None and self.guide.can_fly and not self.guide.landed:
-            centre, radius, speed = self.orbit
-            sp, _ = self.guide.orbit(centre, radius, speed, 1000.0)
-            return sp
         return self.guide.hold(self.hold_target, self.hold_yaw)
+
+    def _orbit_step(self):
+        if self.orbit is None or not self.guide.can_fly or self.guide.landed:
+            return self.guide.hold(self.hold_target, self.hold_yaw)
+        centre, radius, speed, down = self.orbit
+        if self.phase == "orbit-height":
+            sp = self.guide.goto(self.hold_target, None, self.p["MPC_Z_VEL_MAX_UP"])
+            if self.guide.arrived(self.hold_target, ORBIT_HEIGHT_TOL_M, True):
+                self.phase = None
+            return sp
+        sp, _ = self.guide.orbit(centre, radius, speed, ORBIT_FOREVER_TURNS)
+        return sp
 
     def _takeoff_step(self):
         if self.takeoff_down is None:
@@ -269,9 +292,9 @@ class Navigator:
                 self.phase = "home"
                 self.events.statustext("RTL: home reached", 6)
             return self.guide.goto(home.ned, self.leg_origin, self._speed(), stop=True)
-        return self._heli_return(home.ned, final_land=True)
+        return self._heli_return(home.ned)
 
-    def _heli_return(self, home_ned, final_land):
+    def _heli_return(self, home_ned):
         """Climb to RTL_RETURN_ALT (if lower), fly home at that altitude, land."""
         if self.guide.landed and self.phase in (None, "landed"):
             self.phase = "landed" if self.phase else None
@@ -306,7 +329,20 @@ class Navigator:
         if self.guide.can_fly and self.guide.landed:
             sp, _ = self.guide.takeoff(self.est.pos[2] - self.p["MIS_TAKEOFF_ALT"])
             return sp
-        return self.guide.follow(ft[0], ft[1])
+        target = ft[0]
+        if self.guide.can_fly:
+            target = (target[0], target[1], self._follow_reference_down(target[2]))
+        return self.guide.follow(target, ft[1])
+
+    def _follow_reference_down(self, target_down):
+        """What follow-me flies FLW_TGT_HT above: home's altitude (FLW_TGT_ALT_M 0, PX4's default; 1,
+        terrain, the same, having no terrain data) or the target's (2) - but never so low that the
+        helicopter would be under FOLLOW_FLOOR_M above home, whatever altitude the target reports."""
+        home = self.state.home
+        if home is None:
+            return target_down
+        reference = target_down if self.p["FLW_TGT_ALT_M"] == 2 else home.ned[2]
+        return min(reference, home.ned[2] + self.p["FLW_TGT_HT"] - FOLLOW_FLOOR_M)
 
     def _offboard_step(self):
         if self.offboard is None:
@@ -470,20 +506,12 @@ class Navigator:
         return self.guide.hold(None, None)
 
     def _mission_rtl(self, seq):
-        home = self.state.home
-        if home is None:
-            self._advance(seq)
-            return self.guide.hold(None, None)
-        if not self.guide.can_fly:
-            if self.guide.arrived(home.ned, self.p["NAV_ACC_RAD"], True):
-                self._advance(seq)
-                return self.guide.hold(None, None)
-            return self.guide.goto(home.ned, self.leg_origin, self._speed(), stop=True)
-        sp = self._heli_return(home.ned, final_land=True)
-        if self.phase == "landed":
-            self._advance(seq)
-            self.phase = "landed"
-        return sp
+        """A NAV_RETURN_TO_LAUNCH item hands over to Return mode, as PX4 does: the item is reached (the
+        mission finished if it was the last) and the vehicle reports AUTO.RTL while it returns."""
+        self._advance(seq)
+        if self.state.home is not None:
+            self.events.switch_mode("AUTO.RTL")
+        return self.guide.hold(None, None)
 
     def _heli_item(self, item, target):
         """One helicopter mission item: take off first if on the ground, then fly it."""

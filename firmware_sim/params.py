@@ -8,6 +8,8 @@ import json
 import math
 import os
 import struct
+import time
+import zlib
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -33,6 +35,42 @@ def fparam(name, default, lo=-math.inf, hi=math.inf, doc=""):
 def iparam(name, default, lo=-2**31, hi=2**31 - 1, doc=""):
     return Param(name, int(default), INT32, lo, hi, doc)
 
+
+# What QGroundControl's PX4 setup pages and its PX4 plugin read by name (a missing one pops "Parameters
+# are missing from firmware"): PX4's names, types, ranges and defaults. Those marked "(setup page)" are
+# served for QGC and change nothing here: there is no RC receiver, sensor calibration or trigger.
+_SETUP = " (setup page: not used by this autopilot)"
+QGC_SETUP_PARAMS = [
+    iparam("COM_RC_IN_MODE", 1, 0, 4, "manual control input: 0 RC, 1 MAVLink joystick only (no RC needed), "
+           "2 RC and joystick with fallback, 3 RC or joystick (first kept), 4 none"),
+    *(iparam(f"RC_MAP_{axis}", 0, 0, 18, f"RC channel of {axis.lower()}, 0 = unassigned" + _SETUP)
+      for axis in ("ROLL", "PITCH", "YAW", "THROTTLE", "FLTMODE", "KILL_SW", "RETURN_SW", "OFFB_SW",
+                   "ARM_SW", "LOITER_SW")),
+    *(iparam(f"COM_FLTMODE{i}", -1, -1, 100, f"flight mode of mode-switch slot {i}, -1 = unassigned" + _SETUP)
+      for i in range(1, 7)),
+    iparam("RC_CHAN_CNT", 0, 0, 18, "RC channels found at calibration" + _SETUP),
+    iparam("BAT1_SOURCE", 0, -1, 2, "battery 1 monitoring: -1 disabled, 0 power module (the plant's "
+           "BATTERY_STATUS), 1 external, 2 ESCs"),
+    iparam("BAT1_N_CELLS", 12, 1, 50, "battery 1 cells in series" + _SETUP),
+    fparam("BAT1_V_CHARGED", 4.05, 0.0, 10.0, "battery 1 cell voltage when full [V]" + _SETUP),
+    fparam("BAT1_V_EMPTY", 3.6, 0.0, 10.0, "battery 1 cell voltage when empty [V]" + _SETUP),
+    fparam("BAT1_CAPACITY", -1.0, -1.0, 100000, "battery 1 capacity [mAh], -1 = unknown" + _SETUP),
+    fparam("BAT1_V_DIV", -1.0, -1.0, 1000, "battery 1 voltage divider, -1 = board default" + _SETUP),
+    fparam("BAT1_A_PER_V", -1.0, -1.0, 1000, "battery 1 current per shunt volt, -1 = board default" + _SETUP),
+    iparam("SYS_AUTOCONFIG", 0, 0, 2, "reset parameters at boot: 0 keep" + _SETUP),
+    iparam("SYS_PARAM_VER", 1, 0, 2**31 - 1, "parameter set version" + _SETUP),
+    iparam("SYS_HAS_MAG", 1, 0, 1, "the vehicle has a magnetometer"),
+    iparam("SYS_HAS_BARO", 1, 0, 1, "the vehicle has a barometer"),
+    *(iparam(f"CAL_MAG{i}_ID", 0, doc=f"calibrated magnetometer {i} device id, 0 = none") for i in (1, 2, 3)),
+    *(iparam(f"CAL_MAG{i}_ROT", -1, -1, 40, f"magnetometer {i} rotation, -1 = internal" + _SETUP)
+      for i in range(4)),
+    iparam("SENS_BOARD_ROT", 0, 0, 40, "autopilot board rotation, 0 = none" + _SETUP),
+    *(fparam(f"SENS_BOARD_{axis}_OFF", 0.0, -45, 45, f"board {axis.lower()} alignment offset [deg]" + _SETUP)
+      for axis in ("X", "Y", "Z")),
+    fparam("SENS_DPRES_OFF", 0.0, doc="differential pressure offset [Pa]: no airspeed sensor" + _SETUP),
+    iparam("TRIG_MODE", 0, 0, 4, "camera trigger: 0 disabled" + _SETUP),
+    iparam("UAVCAN_ENABLE", 0, 0, 3, "UAVCAN/DroneCAN: 0 disabled" + _SETUP),
+]
 
 # Parameters every vehicle has. PX4 names where PX4 has one; ours use the SITL_ prefix.
 COMMON_PARAMS = [
@@ -87,7 +125,9 @@ COMMON_PARAMS = [
     fparam("ATT_W_ACC", 0.2, 0.0, 2.0, "attitude filter: accelerometer correction gain [1/s]"),
     fparam("ATT_W_MAG", 0.5, 0.0, 2.0, "attitude filter: magnetometer (heading) correction gain [1/s]"),
     fparam("ATT_W_GYRO_BIAS", 0.05, 0.0, 1.0, "attitude filter: gyro-bias learning gain"),
-]
+    iparam("SDLOG_MODE", 0, -1, 0, "flight log (ULog): 0 from arming to disarming, -1 off (PX4's; its 1-2 not offered)"),
+    iparam("MAV_HASH_CHK_EN", 1, 0, 1, "PARAM_SET _HASH_CHECK stops the parameter list (QGC's cache)"),
+] + QGC_SETUP_PARAMS
 
 
 def encode_bytewise(value, kind) -> float:
@@ -174,11 +214,45 @@ class ParamStore:
         os.replace(tmp, self.path)
 
 
+HASH_CHECK = "_HASH_CHECK"
+HASH_INDEX = 65535              # PARAM_VALUE.param_index is a uint16: PX4's -1
+LIST_BURST = 10                 # PARAM_VALUEs of a list per pump() ...
+LIST_BURST_INTERVAL_S = 0.01    # ... at most this often (wall clock): about 1000 a second, so a PARAM_SET
+                                # _HASH_CHECK that follows the hash arrives while the list still runs
+
+
+def _crc32_part(data: bytes, state: int) -> int:
+    """PX4's crc32part() (and QGC's QGC::crc32): the CRC-32 update with no inversion on either side."""
+    return zlib.crc32(data, state ^ 0xFFFFFFFF) ^ 0xFFFFFFFF
+
+
+def param_hash(store) -> int:
+    """PX4's param_hash_check(): CRC-32 over each parameter's name then its 4 value bytes, in name order."""
+    crc = 0
+    for name in sorted(store.values):
+        d = store.definition(name)
+        value = store.values[name]
+        raw = struct.pack("<i", int(value)) if d.kind == INT32 else struct.pack("<f", value)
+        crc = _crc32_part(raw, _crc32_part(name.encode(), crc))
+    return crc
+
+
 class ParamService:
-    """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET -> PARAM_VALUE / PARAM_ERROR."""
+    """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET -> PARAM_VALUE / PARAM_ERROR, as PX4 serves them.
+
+    A list goes out paced by pump() (one list per client), led by the `_HASH_CHECK` value (index 65535,
+    type UINT32, the CRC of param_hash): a GCS whose cache matches answers PARAM_SET _HASH_CHECK and
+    the rest of the list is not sent. A new PARAM_REQUEST_LIST while one runs restarts it without the hash.
+    """
 
     def __init__(self, store: ParamStore):
         self.store = store
+        self.lists = {}              # client -> [reply, next index (-1: the hash first)]
+        self.next_burst_wall = 0.0
+
+    @property
+    def sending(self) -> bool:
+        return bool(self.lists)
 
     def value_message(self, index: int):
         d = self.store.defs[index]
@@ -186,16 +260,47 @@ class ParamService:
             d.name.encode(), encode_bytewise(self.store.values[d.name], d.kind), d.kind,
             len(self.store.defs), index)
 
+    def hash_message(self):
+        raw = struct.unpack("<f", struct.pack("<I", param_hash(self.store)))[0]
+        return mavlink.MAVLink_param_value_message(HASH_CHECK.encode(), raw, mavlink.MAV_PARAM_TYPE_UINT32,
+                                                   len(self.store.defs), HASH_INDEX)
+
     def handle(self, msg, reply, broadcast):
         """`reply(msg)` answers the sender's link; `broadcast(msg)` goes to every link."""
         kind = msg.get_type()
         if kind == "PARAM_REQUEST_LIST":
-            for i in range(len(self.store.defs)):
-                reply(self.value_message(i))
+            self._start_list(reply)
         elif kind == "PARAM_REQUEST_READ":
             self._read(msg, reply)
         elif kind == "PARAM_SET":
             self._set(msg, reply, broadcast)
+
+    def _start_list(self, reply):
+        client = _client(reply)
+        running = self.lists.get(client)
+        self.lists[client] = [reply, 0 if running else -1]
+        self.pump(force=True)
+
+    def pump(self, wall=None, force=False):
+        """Send the next burst of every running list, if one is due (the autopilot's loop calls this)."""
+        if not self.lists:
+            return
+        wall = time.monotonic() if wall is None else wall
+        if not force and wall < self.next_burst_wall:
+            return
+        self.next_burst_wall = wall + LIST_BURST_INTERVAL_S
+        count = len(self.store.defs)
+        for client, entry in list(self.lists.items()):
+            reply, index = entry
+            for _ in range(LIST_BURST):
+                if index >= count:
+                    break
+                reply(self.hash_message() if index < 0 else self.value_message(index))
+                index += 1
+            if index >= count:
+                del self.lists[client]
+            else:
+                entry[1] = index
 
     @staticmethod
     def _name(msg) -> str:
@@ -216,6 +321,9 @@ class ParamService:
                 reply(self._error(msg, "", msg.param_index, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST))
             return
         name = self._name(msg)
+        if name == HASH_CHECK:
+            reply(self.hash_message())
+            return
         index = self.store.index_of.get(name)
         if index is None:
             reply(self._error(msg, name, -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST))
@@ -224,6 +332,10 @@ class ParamService:
 
     def _set(self, msg, reply, broadcast):
         name = self._name(msg)
+        if name == HASH_CHECK:           # the GCS has the list cached: whatever the value, stop sending it
+            if self.store["MAV_HASH_CHK_EN"]:
+                self.lists.pop(_client(reply), None)
+            return
         d = self.store.definition(name)
         if d is None:
             reply(self._error(msg, name, -1, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST))
@@ -235,3 +347,8 @@ class ParamService:
             reply(self.value_message(self.store.index_of[name]))   # the value that stays
             return
         broadcast(self.value_message(self.store.index_of[name]))
+
+
+def _client(reply):
+    """The client a reply function answers (a link's peer: its send and send_important are one client)."""
+    return getattr(reply, "__self__", reply)

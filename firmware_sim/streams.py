@@ -10,11 +10,15 @@ runs unwatched vehicles a batch of steps at a time, and a batch's messages come 
 being thinned. Telemetry never feeds back into the simulation, so the cap keeps runs deterministic.
 """
 import math
+import os
+import subprocess
 import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from . import modes
+from .protocol_messages import (AVAILABLE_MODES_ID, AVAILABLE_MODES_MONITOR_ID, CURRENT_MODE_ID, PROTOCOL_VERSION_ID,
+                                available_modes, available_modes_monitor, current_mode, protocol_version)
 
 C = mavlink
 S = mavlink  # sensor bit names
@@ -26,7 +30,8 @@ CAPABILITIES = (C.MAV_PROTOCOL_CAPABILITY_MISSION_INT | C.MAV_PROTOCOL_CAPABILIT
                 C.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | C.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE |
                 C.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED |
                 C.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT |
-                C.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | C.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+                C.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | C.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY |
+                C.MAV_PROTOCOL_CAPABILITY_FTP)
 MAX_WALL_RATE_HZ = 50.0
 WALL_BURST_S = 2.0                    # the bucket: a second's batch of steps at 2x passes whole
 # HEARTBEAT system_status while a failsafe's action is in force (Commander names its cause); else CRITICAL.
@@ -47,7 +52,26 @@ DEFAULT_RATES_HZ = {
     C.MAVLINK_MSG_ID_HOME_POSITION: 1.0,
     C.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     C.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    # PX4's "normal" (GCS link) rates of the streams below (mavlink_main.cpp); HIGHRES_IMU is asked for.
+    C.MAVLINK_MSG_ID_ALTITUDE: 1.0,
+    C.MAVLINK_MSG_ID_ATTITUDE_TARGET: 2.0,
+    C.MAVLINK_MSG_ID_RC_CHANNELS: 5.0,
+    C.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 0.5,
+    C.MAVLINK_MSG_ID_VIBRATION: 0.1,
+    CURRENT_MODE_ID: 0.5,
+    C.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS: 2.0,      # while in Orbit mode: QGC draws the circle from it
 }
+# The fastest a client may set a stream: the vehicle's control cycle (no new data comes faster).
+MAX_RATE_HZ = {"rover": 50.0, "heli": 400.0}
+# MAV_STANDARD_MODE of our modes (PX4's mapping; a rover has no position-hold or orbit standard mode).
+STANDARD_MODES = {"POSCTL": 1, "POSCTL.ORBIT": 2, "AUTO.RTL": 5, "AUTO.MISSION": 6, "AUTO.LAND": 7,
+                  "AUTO.TAKEOFF": 8}
+ROVER_STANDARD_MODES = {"AUTO.RTL": 5, "AUTO.MISSION": 6}
+MODE_NAMES = {"MANUAL": "Manual", "POSCTL": "Position", "POSCTL.ORBIT": "Orbit", "AUTO.TAKEOFF": "Takeoff",
+              "AUTO.LOITER": "Hold", "AUTO.MISSION": "Mission", "AUTO.RTL": "Return", "AUTO.LAND": "Land",
+              "AUTO.FOLLOW_TARGET": "Follow Me", "AUTO.PRECLAND": "Precision Land", "OFFBOARD": "Offboard"}
+NOT_USER_SELECTABLE = {"AUTO.PRECLAND"}          # entered by a landing, as PX4's
+MODE_PROPERTY_NOT_USER_SELECTABLE = 2
 
 
 class Telemetry:
@@ -61,6 +85,7 @@ class Telemetry:
         self.client_set = set()          # streams whose rate a client chose: no wall-clock cap
         self.builders = {
             C.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
+            C.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS: self.orbit_execution_status,
             C.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
             C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.extended_sys_state,
             C.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position_int,
@@ -75,12 +100,37 @@ class Telemetry:
             C.MAVLINK_MSG_ID_SYSTEM_TIME: self.system_time,
             C.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
             C.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: self.nav_controller_output,   # on request
+            C.MAVLINK_MSG_ID_ALTITUDE: self.altitude,
+            C.MAVLINK_MSG_ID_ATTITUDE_TARGET: self.attitude_target,
+            C.MAVLINK_MSG_ID_RC_CHANNELS: self.rc_channels,
+            C.MAVLINK_MSG_ID_ESTIMATOR_STATUS: self.estimator_status,
+            C.MAVLINK_MSG_ID_VIBRATION: self.vibration,
+            C.MAVLINK_MSG_ID_HIGHRES_IMU: self.highres_imu,
+            CURRENT_MODE_ID: self.current_mode,
+            AVAILABLE_MODES_MONITOR_ID: self.available_modes_monitor,          # on request
+            PROTOCOL_VERSION_ID: self.protocol_version,                       # on request
         }
+        self.max_rate_hz = MAX_RATE_HZ.get(ap.kind, 50.0)
+        self.git_hash8 = git_hash8()
 
     # --- scheduling ---------------------------------------------------------------------------
+    ON_REQUEST_ONLY = {C.MAVLINK_MSG_ID_AUTOPILOT_VERSION, AVAILABLE_MODES_ID, PROTOCOL_VERSION_ID}
+
+    def interval_refusal(self, msg_id, interval_us):
+        """Why MAV_CMD_SET_MESSAGE_INTERVAL cannot be honoured (MAV_RESULT, text), or None."""
+        if msg_id not in self.builders or msg_id in self.ON_REQUEST_ONLY:
+            return C.MAV_RESULT_UNSUPPORTED, None
+        if not math.isfinite(interval_us):
+            return C.MAV_RESULT_DENIED, "Message interval denied: not a number"
+        if interval_us > 0 and 1e6 / interval_us > self.max_rate_hz * (1 + 1e-6):
+            return C.MAV_RESULT_DENIED, (f"Message interval denied: {1e6 / interval_us:.0f} Hz is above the "
+                                         f"{self.max_rate_hz:.0f} Hz of the vehicle's control cycle")
+        return None
+
     def set_interval(self, msg_id, interval_us):
-        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 stop, 0 default, >0 interval in us."""
-        if msg_id not in self.builders or msg_id == C.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 stop, 0 default, >0 interval in us (as asked;
+        interval_refusal() says which the vehicle cannot honour)."""
+        if self.interval_refusal(msg_id, interval_us) is not None:
             return False
         if interval_us == 0:
             self.client_set.discard(msg_id)
@@ -95,7 +145,7 @@ class Telemetry:
             else:
                 self.intervals_s.pop(msg_id, None)
         else:
-            self.intervals_s[msg_id] = max(interval_us * 1e-6, 0.005)
+            self.intervals_s[msg_id] = interval_us * 1e-6
         self.next_due[msg_id] = self.ap.clock.sim_s
         self.next_any_due = self.ap.clock.sim_s
         return True
@@ -162,7 +212,7 @@ class Telemetry:
             base |= C.MAV_MODE_FLAG_SAFETY_ARMED
         if s.mode.startswith("AUTO"):
             base |= C.MAV_MODE_FLAG_AUTO_ENABLED | C.MAV_MODE_FLAG_GUIDED_ENABLED | C.MAV_MODE_FLAG_STABILIZE_ENABLED
-        elif s.mode in ("OFFBOARD", "POSCTL"):
+        elif s.mode == "OFFBOARD" or s.mode.startswith("POSCTL"):
             base |= C.MAV_MODE_FLAG_GUIDED_ENABLED | C.MAV_MODE_FLAG_STABILIZE_ENABLED
         elif s.mode == "MANUAL":
             base |= C.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
@@ -259,6 +309,17 @@ class Telemetry:
             0, C.MAV_BATTERY_FUNCTION_ALL, C.MAV_BATTERY_TYPE_LIPO, 2500, cells, int(s.battery_current_a * 100),
             -1, -1, int(round(s.battery_remaining * 100)), 0, C.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0)
 
+    def orbit_execution_status(self):
+        """The circle of POSCTL.ORBIT (centre, signed radius, altitude AMSL); nothing in other modes."""
+        orbit, frame = self.ap.navigator.orbit, self.ap.est.frame
+        if orbit is None or frame is None or self.ap.state.mode != "POSCTL.ORBIT":
+            return None
+        (north, east), radius, speed, down = orbit
+        lat, lon, alt = frame.to_geodetic(north, east, down)
+        return C.MAVLink_orbit_execution_status_message(
+            int(self.ap.clock.sim_s * 1e6), math.copysign(radius, speed), C.MAV_FRAME_GLOBAL,
+            int(round(lat * 1e7)), int(round(lon * 1e7)), alt)
+
     def home_position(self):
         h = self.ap.state.home
         if h is None:
@@ -294,8 +355,138 @@ class Telemetry:
     def autopilot_version(self):
         uid = 0x5A17_0000_0000_0000 | self.ap.state.sysid
         return C.MAVLink_autopilot_version_message(
-            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 1, [0] * 8, [0] * 8, [0] * 8, 0x1209, 0x5A17, uid,
+            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 1, list(self.git_hash8), [0] * 8, [0] * 8, 0x1209, 0x5A17, uid,
             list(uid.to_bytes(8, "little")) + [0] * 10)
+
+    # --- the estimator, sensors and controller as PX4 streams them --------------------------------
+    def altitude(self):
+        e = self.ap.est
+        geo = e.geodetic()
+        if geo is None:
+            return None
+        home = self.ap.state.home
+        relative = geo[2] - home.alt_m if home else -e.pos[2]
+        # No terrain data and no range finder: terrain and bottom clearance unknown (NaN, as PX4's).
+        return C.MAVLink_altitude_message(int(self.ap.clock.sim_s * 1e6), e.baro_alt_m, geo[2], -e.pos[2],
+                                          relative, math.nan, math.nan)
+
+    def attitude_target(self):
+        """The helicopter's shaped attitude target, body-rate set-point and collective (as thrust)."""
+        target = getattr(self.ap.controller, "attitude_target", None)
+        if target is None:
+            return None
+        q, rates, thrust = target()
+        return C.MAVLink_attitude_target_message(self.ap.clock.boot_ms, 0, q, *rates, thrust)
+
+    def rc_channels(self):
+        """No RC receiver (COM_RC_IN_MODE 1: the joystick is MANUAL_CONTROL): no channels, RSSI unknown."""
+        return C.MAVLink_rc_channels_message(self.ap.clock.boot_ms, 0, *([65535] * 18), 255)
+
+    def estimator_status(self):
+        e = self.ap.est
+        flags = 0
+        if e.attitude_ok:
+            flags |= C.ESTIMATOR_ATTITUDE
+        if e.frame is not None and e.position_ok:
+            flags |= (C.ESTIMATOR_VELOCITY_HORIZ | C.ESTIMATOR_VELOCITY_VERT | C.ESTIMATOR_POS_HORIZ_REL |
+                      C.ESTIMATOR_POS_HORIZ_ABS | C.ESTIMATOR_POS_VERT_ABS | C.ESTIMATOR_PRED_POS_HORIZ_REL |
+                      C.ESTIMATOR_PRED_POS_HORIZ_ABS)
+        if e.gps_rejected_since is not None:
+            flags |= C.ESTIMATOR_GPS_GLITCH
+        gate = max(self.ap.params["EKF2_GPS_P_GATE"], 1e-3)
+        # Test ratios are innovations over their gate; the GPS gate's state is what this filter keeps.
+        pos_ratio = 1.0 if e.gps_rejected_since is not None else min(e.eph_m / gate, 1.0) if e.gps_fix else 0.0
+        return C.MAVLink_estimator_status_message(int(self.ap.clock.sim_s * 1e6), flags, 0.0, pos_ratio, 0.0,
+                                                  0.0, 0.0, 0.0, min(e.eph_m, 1e4), min(e.epv_m, 1e4))
+
+    def vibration(self):
+        """Accelerometer vibration [m/s^2]: the last sample's departure from the specific force the
+        GPS-smoothed acceleration explains (less gravity, in body axes). No clipping is simulated."""
+        e = self.ap.est
+        f_ned = [e.kin_accel[0], e.kin_accel[1], e.kin_accel[2] - 9.80665]
+        expected = _ned_to_body(e.q, f_ned)
+        return C.MAVLink_vibration_message(int(self.ap.clock.sim_s * 1e6),
+                                           *(abs(float(e.sample[i]) - expected[i]) for i in range(3)), 0, 0, 0)
+
+    def highres_imu(self):
+        """The last IMU/magnetometer/barometer sample (FRD body axes, SI; pressure in hPa)."""
+        x = [float(v) for v in self.ap.est.sample[:12]]
+        return C.MAVLink_highres_imu_message(int(self.ap.clock.sim_s * 1e6), *x[0:9], x[9], 0.0, x[10], x[11],
+                                             HIGHRES_IMU_FIELDS, 0)
+
+    # --- standard modes (MAVLink's mode microservice) and the protocol version ---------------------
+    def _mode_list(self):
+        return list(self.ap.allowed_modes())
+
+    def standard_mode(self, name):
+        table = ROVER_STANDARD_MODES if self.ap.kind == "rover" else STANDARD_MODES
+        return table.get(name, 0)
+
+    def available_modes(self, index):
+        """AVAILABLE_MODES for mode `index` (1-based), or None if there is no such mode."""
+        names = self._mode_list()
+        if not 1 <= index <= len(names):
+            return None
+        name = names[index - 1]
+        standard = self.standard_mode(name)
+        props = MODE_PROPERTY_NOT_USER_SELECTABLE if name in NOT_USER_SELECTABLE else 0
+        label = "" if standard else MODE_NAMES.get(name, name.split(".")[-1].title())
+        return available_modes(len(names), index, standard, modes.encode(name), props, label)
+
+    def current_mode(self):
+        mode = self.ap.state.mode
+        return current_mode(self.standard_mode(mode), modes.encode(mode), modes.encode(mode))
+
+    def available_modes_monitor(self):
+        return available_modes_monitor(0)        # the set of modes never changes while running
+
+    def protocol_version(self):
+        return protocol_version(200, 100, 200, MAVLINK_SPEC_HASH8, [0] * 8)
+
+
+HIGHRES_IMU_FIELDS = 0x1FFF & ~0x0400             # all but diff_pressure (no airspeed sensor)
+# The first 8 bytes of the message definition's git hash are not known to pymavlink; zeros say so.
+MAVLINK_SPEC_HASH8 = [0] * 8
+_GIT_HASH8 = None
+
+
+def git_hash8():
+    """flight_custom_version: the project's commit, its first 16 hex digits as PX4 packs them (a little-
+    endian uint64, which QGC prints back to front). From `git rev-parse HEAD`, else the GIT_COMMIT file
+    beside the package, else zeros: start-up never fails over it."""
+    global _GIT_HASH8
+    if _GIT_HASH8 is None:
+        _GIT_HASH8 = _read_git_hash8()
+    return _GIT_HASH8
+
+
+def _read_git_hash8():
+    here = os.path.dirname(os.path.abspath(__file__))
+    text = ""
+    try:
+        text = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
+                              timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    if len(text) < 16:
+        try:
+            with open(os.path.join(here, "GIT_COMMIT")) as f:
+                text = f.read().strip()
+        except OSError:
+            text = ""
+    try:
+        return tuple(int(text[:16], 16).to_bytes(8, "little"))
+    except ValueError:
+        return (0,) * 8
+
+
+def _ned_to_body(q, v):
+    """Rotate an NED vector into body axes by the attitude quaternion (w, x, y, z) body-to-NED."""
+    w, x, y, z = q
+    r = ((1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)),
+         (2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)),
+         (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)))
+    return [r[i][0] * v[0] + r[i][1] * v[1] + r[i][2] * v[2] for i in range(3)]
 
 
 def _clamp16(v):

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from pymavlink import mavutil
 
 M = mavutil.mavlink
-PX4_MODES = {"MANUAL": (1, 0), "POSCTL": (3, 0), "AUTO.TAKEOFF": (4, 2), "AUTO.LOITER": (4, 3),
+PX4_MODES = {"MANUAL": (1, 0), "POSCTL": (3, 0), "POSCTL.ORBIT": (3, 1), "AUTO.TAKEOFF": (4, 2), "AUTO.LOITER": (4, 3),
              "AUTO.MISSION": (4, 4), "AUTO.RTL": (4, 5), "AUTO.LAND": (4, 6), "AUTO.FOLLOW_TARGET": (4, 8),
              "AUTO.PRECLAND": (4, 9), "OFFBOARD": (6, 0)}
 COMMAND_TIMEOUT_S = 0.5

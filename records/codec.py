@@ -1,5 +1,6 @@
-"""MAVLink frames (common dialect) to JSON for the MCAP's decoded channels, with a JSON Schema per
-message type so that Foxglove can show and plot every field.
+"""MAVLink frames to JSON for the MCAP's decoded channels, with a JSON Schema per message type so that
+Foxglove can show and plot every field. The dialect is pymavlink's development one: common, and the
+standard-mode messages PX4 sends (CURRENT_MODE, AVAILABLE_MODES).
 
 One struct call per message, as in mavwire: pymavlink's own decoder builds a message object per
 frame, which costs three times as much and is not needed to write JSON. char[] fields become strings,
@@ -9,7 +10,7 @@ carries its header as `_sysid`, `_compid`, `_seq`.
 import json
 import math
 
-from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.dialects.v20 import development as mavlink   # common, and PX4's standard-mode messages
 
 from .frames import MESSAGE_IDS, STX_V2
 

@@ -2,12 +2,13 @@
 
 Taps hand over what a socket read or wrote: a UDP datagram (whole frames) or a TCP segment (any
 slice of the stream). FrameSplitter keeps the tail of one segment for the next, checks each frame's
-CRC-16 with its message's CRC_EXTRA (common dialect), and skips bytes that are not part of a frame.
+CRC-16 with its message's CRC_EXTRA (the development dialect: common and PX4's standard-mode
+messages), and skips bytes that are not part of a frame.
 Frames of message ids outside the dialect cannot be checked; they are passed through whole, as any
 tlog writer would.
 """
 import fastcrc
-from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.dialects.v20 import development as mavlink   # common, and PX4's standard-mode messages
 
 STX_V1 = 0xFE
 STX_V2 = 0xFD

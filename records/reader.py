@@ -16,7 +16,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.writer import MCAP0_MAGIC
-from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.dialects.v20 import development as mavlink   # common, and PX4's standard-mode messages
 
 from .frames import MESSAGE_IDS, MESSAGE_NAMES, frame_length, header
 from .mcapfile import RUN_METADATA

@@ -141,7 +141,8 @@ def param_list(client):
             if msg is None:
                 break
             total = msg.param_count
-            values[msg.param_index] = (msg.param_id, msg.param_value)
+            if msg.param_id != "_HASH_CHECK":   # PX4's cache hash leads the list; QGC handles it apart
+                values[msg.param_index] = (msg.param_id, msg.param_value)
             until = time.monotonic() + PARAM_STREAM_QUIET_S
         if total is not None:
             break

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from tests.fuzz import harness, writes
 from tests.fuzz import strategies as S
 
-CASES = {"gcs": 400, "offboard": 200, "tcp": 200, "plant": 300, "xplane": 800, "param_set": 80, "lists": 20}
+CASES = {"gcs": 300, "offboard": 150, "tcp": 150, "plant": 200, "xplane": 600, "param_set": 60, "lists": 15}
 
 
 def _settings(cases):

@@ -225,8 +225,9 @@ def test_refusals_on_the_ground_and_unflyable_mission_items(gcs_for):
     gcs = gcs_for(91)
     cmd = M
 
-    # Takeoff while disarmed.
-    gcs.expect(cmd.MAV_CMD_NAV_TAKEOFF, cmd.MAV_RESULT_DENIED, 0, 0, 0, NAN, NAN, NAN, 5.0, text="arm first")
+    # Takeoff while disarmed is QGC's takeoff button: accepted, AUTO.TAKEOFF until armed (then back to hold).
+    gcs.expect(cmd.MAV_CMD_NAV_TAKEOFF, cmd.MAV_RESULT_ACCEPTED, 0, 0, 0, NAN, NAN, NAN, 5.0)
+    gcs.expect(cmd.MAV_CMD_DO_SET_MODE, cmd.MAV_RESULT_ACCEPTED, 129, AUTO, SUB_LOITER)
     # An orbit on the ground, disarmed (COMMAND_INT as MAVSDK and QGC send it, centre = here).
     gcs.expect(cmd.MAV_CMD_DO_ORBIT, cmd.MAV_RESULT_DENIED, 10.0, 2.0, 0, NAN, as_int=True,
                frame=cmd.MAV_FRAME_GLOBAL_INT, z=NAN, text="Orbit denied")

@@ -100,8 +100,9 @@ def test_mavproxy_arm_wp_load_list_param_and_mission(rover_stack, tmp_path):
         m = mp.expect(r"Detected vehicle (\d+):(\d+)", 20, what="Detected vehicle")
         started = time.monotonic()          # MAVProxy's own start-up (2-5 s on a loaded machine) is not timed
         assert (int(m.group(1)), int(m.group(2))) == (sysid, 1), f"MAVProxy picked {m.group(0)}, expected {sysid}:1"
-        # Parameters: MAVProxy tries MAVLink FTP first; the vehicle NAKs it, so the PARAM_REQUEST_LIST
-        # fallback should finish well before FTP's ~11 s timeout (reference 7, 1.4 item 4).
+        # Parameters: MAVProxy asks MAVLink FTP for ArduPilot's @PARAM/param.pck first; the vehicle has
+        # no such file (FileNotFound), so the PARAM_REQUEST_LIST fallback should finish well before
+        # FTP's ~11 s timeout (reference 7, 1.4 item 4).
         m = mp.expect(r"Received (\d+) parameters", 20, what="Received N parameters")
         fetch_s = time.monotonic() - started
         assert int(m.group(1)) == param_count, f"MAVProxy got {m.group(1)} params, the vehicle has {param_count}"

@@ -111,8 +111,7 @@ def test_autopilot_version_and_request_message(gcs):
                 M.MAV_PROTOCOL_CAPABILITY_MAVLINK2, M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE):
         assert ver.capabilities & cap
     assert ver.flight_sw_version >= 0x01040100 and ver.uid != 0
-    for unsupported in (435, 397, 395):      # AVAILABLE_MODES, COMPONENT_METADATA/INFORMATION
-        assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, unsupported).result == M.MAV_RESULT_UNSUPPORTED
+    assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, 64000).result == M.MAV_RESULT_UNSUPPORTED   # no such message
     assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION).result == M.MAV_RESULT_ACCEPTED
     assert gcs.recv("HOME_POSITION", 2) is not None
 
@@ -161,7 +160,8 @@ def test_param_list_read_set_and_errors(gcs, stack):
         if msg is None:
             break
         count = msg.param_count
-        values[msg.param_id] = msg
+        if msg.param_id != "_HASH_CHECK":       # PX4's cache hash leads the list (test_qgc_parity.py)
+            values[msg.param_id] = msg
     assert count is not None and len(values) == count >= 40
     assert {m.param_index for m in values.values()} == set(range(count))
     for name in ("MIS_TAKEOFF_ALT", "RTL_RETURN_ALT", "NAV_ACC_RAD", "MPC_XY_CRUISE", "FLW_TGT_HT",

@@ -21,10 +21,14 @@ def takeoff_altitude_above_home(p7, home_amsl, default):
 
 def heli_commands(ap, service):
     def takeoff(c):
-        if not ap.state.armed:
-            return DENIED, "Takeoff denied: arm first"
-        if not ap.guidance.landed:
+        """Armed: take off now. Disarmed (QGroundControl's takeoff button arms only after the ACK): the
+        vehicle switches to AUTO.TAKEOFF and takes off once armed, as PX4 does, if it could arm."""
+        if ap.state.armed and not ap.guidance.landed:
             return DENIED, "Takeoff denied: already flying"
+        if not ap.state.armed:
+            reason = ap.commander.prearm_failure()
+            if reason:
+                return DENIED, f"Takeoff denied: {reason}"
         home = ap.state.home
         if home is None:
             return TEMPORARILY_REJECTED, "Takeoff denied: no home position yet"
@@ -39,11 +43,12 @@ def heli_commands(ap, service):
 
     def land(c):
         if ap.guidance.landed:
-            return ACCEPTED if ap.state.mode == "AUTO.LAND" else (DENIED, "Land denied: already on the ground")
+            return ACCEPTED         # on the ground already: nothing to do (PX4 accepts it)
         return service.mode("AUTO.LAND")
 
     def orbit(c):
-        """DO_ORBIT: p1 radius (m, sign = direction), p2 tangential speed, x/y centre (NaN = here)."""
+        """DO_ORBIT: p1 radius (m, sign = direction), p2 tangential speed, x/y centre (NaN = here), z the
+        altitude (AMSL, or above home in a relative frame; NaN = here). PX4's Orbit mode flies it."""
         if ap.guidance.landed:
             return DENIED, "Orbit denied: not flying"
         radius = c.p(1, 10.0)
@@ -57,11 +62,19 @@ def heli_commands(ap, service):
         lon = c.lon_deg if math.isfinite(c.lon_deg) else here[1]
         if not (-90 <= lat <= 90 and -180 <= lon <= 180):
             return DENIED, "Orbit denied: invalid centre"
-        centre = ap.est.frame.to_ned(lat, lon, here[2])
-        reason = ap.commander.set_mode("AUTO.LOITER")
+        alt, home = here[2], ap.state.home
+        if math.isfinite(c.alt_m):
+            # Above home in a relative frame, unless it can only be AMSL (MAVSDK sends its absolute
+            # altitude whatever the frame says: the takeoff rule, takeoff_altitude_above_home).
+            relative = c.frame in (C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            alt = c.alt_m + home.alt_m if relative and home and c.alt_m < home.alt_m - 1.0 else c.alt_m
+        if home and not 0.5 <= alt - home.alt_m <= MAX_TAKEOFF_ALT_M:
+            return DENIED, f"Orbit denied: altitude {alt - home.alt_m:.1f} m above home outside 0.5..{MAX_TAKEOFF_ALT_M:.0f} m"
+        centre = ap.est.frame.to_ned(lat, lon, alt)
+        reason = ap.commander.set_mode("POSCTL.ORBIT")
         if reason:
             return DENIED, reason
-        ap.navigator.start_orbit((centre[0], centre[1]), abs(radius), math.copysign(abs(speed), radius))
+        ap.navigator.start_orbit((centre[0], centre[1]), abs(radius), math.copysign(abs(speed), radius), centre[2])
         return ACCEPTED
 
     def condition_yaw(c):

@@ -254,6 +254,17 @@ class HeliController:
         self.collective = self.collective_cmd = self.p["H_COL_LAND_MIN"]
         self.cycle = 0
 
+    def attitude_target(self):
+        """(quaternion, body-rate set-point [rad/s], thrust 0..1) for ATTITUDE_TARGET: the shaped target
+        the attitude loop tracks (the estimate's until it is seeded), the collective as thrust."""
+        from ..frames import euler_to_quat
+        s = self.inner
+        shaped = s[inner_loop.S_SHAPED:inner_loop.S_SHAPED + 3] if s[inner_loop.S_SHAPED_VALID] else (0.0, 0.0, 0.0)
+        rates = s[inner_loop.S_RATE_SP:inner_loop.S_RATE_SP + 3]
+        thrust = max(0.0, min(1.0, (float(s[S_COLLECTIVE]) + 1.0) / 2.0))
+        rates = [float(v) if math.isfinite(v) else 0.0 for v in rates]
+        return list(euler_to_quat(*(float(v) for v in shaped))), rates, thrust
+
     @property
     def mode(self):
         return MODES[int(self.outer[O_MODE])]

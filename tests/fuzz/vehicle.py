@@ -32,6 +32,8 @@ def read_params(client, timeout_s=10.0):
             msg = client.recv("PARAM_VALUE", 1.0 if values else timeout_s)
             if msg is None:
                 break
+            if msg.param_id == "_HASH_CHECK":       # the cache hash, not a parameter (as QGC reads it)
+                continue
             count = msg.param_count
             values[msg.param_index] = (msg.param_id, raw(msg.param_value))
         if count is not None and len(values) >= count:
