@@ -69,6 +69,8 @@ def preload():
     """Everything an autopilot process imports, once, before the first fork."""
     import bridge.hosted  # noqa: F401
     import firmware_sim.__main__  # noqa: F401
+    from firmware_sim.streams import git_hash8
+    git_hash8()             # one `git rev-parse` for the stack, not one per vehicle
 
 
 def serve(control: socket.socket, lifeline=None):
