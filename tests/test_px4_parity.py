@@ -32,6 +32,16 @@ def _client(stack):
     return gcs
 
 
+def _hover(gcs, alt_m):
+    """Armed, took off to alt_m above home, holding; HOME_POSITION."""
+    home = gcs.recv("HOME_POSITION", 3)
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+    ack = gcs.command(M.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan, home.altitude / 1000 + alt_m)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    assert gcs.recv("HEARTBEAT", 40, lambda m: _mode(m) == (AUTO, SUB_LOITER)) is not None
+    return home
+
+
 def test_qgc_takeoff_button_and_land_on_the_ground(stack_factory):
     stack = stack_factory(vehicles=("heli",), speedup="max")
     gcs = _client(stack)
@@ -89,11 +99,7 @@ def test_pause_holds_at_the_braking_point(stack_factory):
     stack = stack_factory(vehicles=("heli",), speedup="4")
     gcs = _client(stack)
     try:
-        home = gcs.recv("HOME_POSITION", 3)
-        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
-        ack = gcs.command(M.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan, home.altitude / 1000 + 5.0)
-        assert ack.result == M.MAV_RESULT_ACCEPTED
-        assert gcs.recv("HEARTBEAT", 40, lambda m: _mode(m) == (AUTO, SUB_LOITER)) is not None
+        home = _hover(gcs, 5.0)
         far_north_deg = home.latitude * 1e-7 + 60.0 / 111_000.0
         ack = gcs.command(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, far_north_deg, home.longitude * 1e-7,
                           home.altitude / 1000 + 5.0)
@@ -138,14 +144,10 @@ def test_follow_me_keeps_its_height_over_a_target_on_the_ground(stack_factory):
     stack = stack_factory(vehicles=("heli",), speedup="4")
     gcs = _client(stack)
     try:
-        home = gcs.recv("HOME_POSITION", 3)
         for name, value in (("FLW_TGT_HT", 5.0), ("FLW_TGT_DST", 3.0)):
             gcs.mav.param_set_send(*gcs.target, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
             assert gcs.recv("PARAM_VALUE", 3, lambda m, n=name: m.param_id == n) is not None
-        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
-        ack = gcs.command(M.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan, home.altitude / 1000 + 5.0)
-        assert ack.result == M.MAV_RESULT_ACCEPTED
-        assert gcs.recv("HEARTBEAT", 40, lambda m: _mode(m) == (AUTO, SUB_LOITER)) is not None
+        home = _hover(gcs, 5.0)
         assert gcs.command(M.MAV_CMD_DO_SET_MODE, 129, AUTO, 8).result == M.MAV_RESULT_ACCEPTED
         target = (home.latitude * 1e-7 + 6.0 / 111_000.0, home.longitude * 1e-7)
         alts = _follow(gcs, *target, sim_s=12.0)
@@ -167,11 +169,7 @@ def test_orbit_mode_altitude_and_execution_status(stack_factory):
     stack = stack_factory(vehicles=("heli",), speedup="4")
     gcs = _client(stack)
     try:
-        home = gcs.recv("HOME_POSITION", 3)
-        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
-        ack = gcs.command(M.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan, home.altitude / 1000 + 4.0)
-        assert ack.result == M.MAV_RESULT_ACCEPTED
-        assert gcs.recv("HEARTBEAT", 40, lambda m: _mode(m) == (AUTO, SUB_LOITER)) is not None
+        home = _hover(gcs, 4.0)
         centre = (home.latitude + int(8.0 / 111_000.0 * 1e7), home.longitude)
         gcs.mav.command_int_send(*gcs.target, M.MAV_FRAME_GLOBAL_INT, M.MAV_CMD_DO_ORBIT, 0, 0, 6.0, 2.0, 0,
                                  math.nan, *centre, home.altitude / 1000 + 10.0)
