@@ -22,9 +22,11 @@ from .ulog import ULogWriter
 
 KEEP_LOGS = 20
 FLUSH_PERIOD_S = 1.0
-FAST_PERIOD_S = 0.05       # 20 Hz: attitude, angular velocity, local position
-MEDIUM_PERIOD_S = 0.1      # 10 Hz: the setpoint, the outputs
-SLOW_PERIOD_S = 0.2        # 5 Hz: global position, GPS, battery
+# The rates: the log is written inside the flight loop, and at 20 Hz it cost a UGV at --speedup max a
+# fifth of its speed; 10 Hz still shows every manoeuvre of these vehicles in Flight Review.
+FAST_PERIOD_S = 0.1        # 10 Hz: attitude, angular velocity, local position
+MEDIUM_PERIOD_S = 0.2      # 5 Hz: the setpoint, the outputs
+SLOW_PERIOD_S = 0.5        # 2 Hz: global position, GPS, battery
 STATUS_PERIOD_S = 1.0      # vehicle_status, and at once on arming and mode changes
 ACTUATOR_OUTPUTS = 16
 NAN = math.nan
