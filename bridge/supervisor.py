@@ -16,6 +16,7 @@ import time
 from collections import deque
 
 RESTARTS_MAX = 5
+CHECK_EVERY_S = 0.02             # wall time: how soon a dead process is noticed
 RESTART_WINDOW_S = 60.0          # wall time: a crash loop is a property of the machine, not of the simulation
 
 
@@ -63,6 +64,7 @@ class Supervisor:
         self.vehicles = []
         self.by_pid = {}
         self.failure = None              # why the stack must stop (a sentence), once it must
+        self.next_check_at = 0.0
 
     def start_all(self):
         for index, name in enumerate(self.names):
@@ -84,7 +86,12 @@ class Supervisor:
 
     def check(self) -> bool:
         """Look at the processes that ended; restart, give up or fail. True: the stack must stop
-        (self.failure says why)."""
+        (self.failure says why). The world asks at every step; the processes are looked at every
+        CHECK_EVERY_S of wall time (a system call each: at every step they cost a fast UGV a tenth)."""
+        now = time.monotonic()
+        if now < self.next_check_at:
+            return self.failure is not None
+        self.next_check_at = now + CHECK_EVERY_S
         if self.failure is None and self.launcher.server.poll() is not None:
             self.failure = f"the autopilot fork server {describe_exit(self.launcher.server.returncode)}"
         if self.failure is None:
