@@ -256,6 +256,11 @@ class Telemetry:
             int(s.battery_voltage_v * 1000), int(s.battery_current_a * 100), int(round(s.battery_remaining * 100)),
             0, min(self.ap.bad_frames(), 0xFFFF), 0, 0, 0, 0, 0, 0, 0)     # counters saturate, as PX4's
 
+    def _relative_alt_m(self, geo):
+        """Height above home (above the estimator's origin before there is a home)."""
+        home = self.ap.state.home
+        return geo[2] - home.alt_m if home else -self.ap.est.pos[2]
+
     def extended_sys_state(self):
         return C.MAVLink_extended_sys_state_message(C.MAV_VTOL_STATE_UNDEFINED, self.ap.state.landed_state)
 
@@ -264,8 +269,7 @@ class Telemetry:
         geo = e.geodetic()
         if geo is None:
             return None
-        home = self.ap.state.home
-        rel = geo[2] - home.alt_m if home else -e.pos[2]
+        rel = self._relative_alt_m(geo)
         hdg = int(round(math.degrees(e.euler[2]) % 360 * 100)) % 36000
         return C.MAVLink_global_position_int_message(
             self.ap.clock.boot_ms, int(round(geo[0] * 1e7)), int(round(geo[1] * 1e7)), int(round(geo[2] * 1000)),
@@ -364,8 +368,7 @@ class Telemetry:
         geo = e.geodetic()
         if geo is None:
             return None
-        home = self.ap.state.home
-        relative = geo[2] - home.alt_m if home else -e.pos[2]
+        relative = self._relative_alt_m(geo)
         # No terrain data and no range finder: terrain and bottom clearance unknown (NaN, as PX4's).
         return C.MAVLink_altitude_message(int(self.ap.clock.sim_s * 1e6), e.baro_alt_m, geo[2], -e.pos[2],
                                           relative, math.nan, math.nan)
