@@ -292,9 +292,9 @@ class MissionService:
                                                         mission_type))
 
     def _on_request(self, msg, link, reply):
+        # Served even while this client's upload is open: the upload builds aside, so a read sees the
+        # stored list (a client that gave up on an upload reads back at once, maybe over another link).
         mission_type = getattr(msg, "mission_type", 0)
-        if self.transfer is not None and self.transfer.partner == self._partner(msg):
-            return   # our own request echoed by a router; not a download
         if mission_type not in self.lists:
             self._ack(reply, msg, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
             return

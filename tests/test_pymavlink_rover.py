@@ -255,6 +255,7 @@ def test_bad_missions_are_refused_and_old_mission_kept(gcs):
     assert gcs.recv("MISSION_ACK", 2).type == M.MAV_MISSION_UNSUPPORTED_FRAME
     # A client that vanishes mid-upload: the vehicle gives up, the old mission stays.
     assert upload(gcs, SQUARE + SQUARE, stop_after=2) is None
+    assert len(download(gcs)) == 3, "a read while an upload is open must see the stored mission"
     ack = gcs.recv("MISSION_ACK", 8)
     assert ack is not None and ack.type == M.MAV_MISSION_OPERATION_CANCELLED
     items = download(gcs)
