@@ -12,7 +12,6 @@ A cycle's Python part (Autopilot.cycle_start / outer_layer) is the same in both:
 link it runs every cycle; with a hosted plant it runs where the outer loops are due (100 Hz on the
 helicopter, every 50 Hz cycle on the rover), the compiled loop running the cycles between.
 """
-import ctypes
 import math
 import time
 
@@ -107,7 +106,7 @@ class HostedCycles:
         self.compiled = kernels.Cycles(plant=plant.abi, est=est.ptr, hist=est.hist_ptr, est_params=est.params_ptr,
                                        controls=kernels.pointer(self.compiled_controls), sample=est.sample_ptr,
                                        period_us=plant.period_us, period_s=plant.period_s)
-        self.compiled_ref = ctypes.byref(self.compiled)
+        self.compiled_address = self.compiled.address
         self.heli_gains = None           # the gain array the compiled loop points at
         ctl = ap.controller
         if self.heli:
@@ -233,7 +232,7 @@ class HostedCycles:
             if ctl.gains is not self.heli_gains:          # reloaded parameters: a new gain array
                 self.heli_gains = ctl.gains
                 self.compiled.heli_g = ctl.gains_ptr
-        kernels.run_cycles(self.compiled_ref, now_us, n, active, begun)
+        kernels.run_cycles(self.compiled_address, now_us, n, active, begun)
         ap.est.changed()
         if active:
             self.controls[0:5] = self.compiled_controls[0:5].tolist()

@@ -26,10 +26,8 @@ import numpy as np
 from . import kernels as k
 from .frames import LocalFrame, quat_to_euler
 
-GPS_DELAY_S = 0.1
 GPS_RESET_AFTER_S = 7.0         # EKF2's reset_timeout_max: rejected this long, the GPS is believed
 GPS_WRONG_OFFSET_M = 50.0       # an injected wrong GPS reports fixes this far north of the truth
-NO_MEASUREMENT = 1e6            # a variance that makes a measurement count for nothing (estimator.c)
 
 
 def _vector(first, count, as_tuple=False):
@@ -80,11 +78,13 @@ class Estimator:
         self.filter_params = np.zeros(k.EP_N)
         self.sample = np.zeros(k.SENSE_N)
         self._pos_vel = np.zeros(6)
+        self._innov = np.zeros(2)           # the last GPS fix's horizontal innovation (estimator.c)
         self.ptr = k.pointer(self.s)
         self.hist_ptr = k.pointer(self.hist)
         self.params_ptr = k.pointer(self.filter_params)
         self.sample_ptr = k.pointer(self.sample)
         self._pos_vel_ptr = k.pointer(self._pos_vel)
+        self._innov_ptr = k.pointer(self._innov)
         self._view = None                   # self.s as a list, until the state changes (see _vector)
         self.frame: LocalFrame | None = None
         self.position_ok = False
@@ -107,11 +107,11 @@ class Estimator:
         import copy
         clone = copy.copy(self)
         memo[id(self)] = clone
-        for name in ("s", "hist", "filter_params", "sample", "_pos_vel"):
+        for name in ("s", "hist", "filter_params", "sample", "_pos_vel", "_innov"):
             setattr(clone, name, getattr(self, name).copy())
         clone._view = None
         for name, array in (("ptr", "s"), ("hist_ptr", "hist"), ("params_ptr", "filter_params"),
-                            ("sample_ptr", "sample"), ("_pos_vel_ptr", "_pos_vel")):
+                            ("sample_ptr", "sample"), ("_pos_vel_ptr", "_pos_vel"), ("_innov_ptr", "_innov")):
             setattr(clone, name, k.pointer(getattr(clone, array)))
         clone.frame = copy.deepcopy(self.frame, memo)
         clone.params = copy.deepcopy(self.params, memo)
@@ -198,53 +198,36 @@ class Estimator:
             self.pos = [0.0, 0.0, 0.0]
             self.vel = [gps.vn / 100.0, gps.ve / 100.0, gps.vd / 100.0]
             return
-        meas = self.frame.to_ned(lat, lon, alt)
+        north, east, down = self.frame.to_ned(lat, lon, alt)
         if self.gps_wrong:
-            meas = (meas[0] + GPS_WRONG_OFFSET_M, meas[1], meas[2])
+            north += GPS_WRONG_OFFSET_M
         vel = (gps.vn / 100.0, gps.ve / 100.0, gps.vd / 100.0)
         self._kinematic_accel(vel, now_s)
-        past = self._state_at(now_s - GPS_DELAY_S)
-        r_pos_h = max(self.eph_m, 0.3) ** 2 * 0.25
-        r_pos_v = max(self.epv_m, 0.5) ** 2 * 0.25
-        innov = [meas[axis] - past[0][axis] for axis in range(3)]
-        fuse_h = self._gps_gate(innov, r_pos_h, now_s)
-        for axis in range(3):
-            r_pos = r_pos_v * 4 if axis == 2 else r_pos_h     # vertical trusts the baro more
-            if axis < 2 and not fuse_h:
-                innov[axis], r_pos = 0.0, NO_MEASUREMENT
-            self._correct(axis, innov[axis], vel[axis] - past[1][axis], r_pos, 0.1 ** 2)
+        gate, since = self.params["EKF2_GPS_P_GATE"], self.gps_rejected_since
+        reset = since is not None and now_s - since >= GPS_RESET_AFTER_S
+        fused = k.est_gps(self.ptr, self.hist_ptr, north, east, down, *vel, self.eph_m, self.epv_m, gate, now_s,
+                          reset, self._innov_ptr)
+        self._view = None
+        self._gps_gate_verdict(fused, reset, now_s, gate)
         self.position_ok = self.eph_m <= self.params["COM_POS_FS_EPH"]
 
-    def _gps_gate(self, innov, r_pos, now_s):
-        """EKF2's innovation consistency check of the horizontal position; True to fuse it."""
-        cov, gate = self.s, self.params["EKF2_GPS_P_GATE"]
-        ratio = max(innov[0] ** 2 / (cov[k.EST_COV] + r_pos), innov[1] ** 2 / (cov[k.EST_COV + 3] + r_pos))
-        if ratio <= gate * gate:
+    def _gps_gate_verdict(self, fused, reset, now_s, gate):
+        """EKF2's innovation consistency check (applied in estimator.c): counted, said, and after
+        GPS_RESET_AFTER_S of rejections the position was reset to the fix."""
+        if fused:
             if self.gps_rejected_since is not None:
                 self.gps_rejected_since = None
                 self._event("GPS position accepted again", 6)
-            return True
+            return
         self.gps_rejections += 1
         if self.gps_rejected_since is None:
             self.gps_rejected_since = now_s
+            innov = self._innov
             self._event(f"GPS position rejected: innovation {math.hypot(innov[0], innov[1]):.0f} m beyond "
                         f"EKF2_GPS_P_GATE ({gate:g} SD)", 4)
-        elif now_s - self.gps_rejected_since >= GPS_RESET_AFTER_S:
-            self._reset_horizontal(innov[0], innov[1], r_pos)
+        elif reset:
             self.gps_rejected_since = None
             self._event(f"Estimator position reset to GPS after {GPS_RESET_AFTER_S:g} s of rejected fixes", 4)
-        return False
-
-    def _reset_horizontal(self, d_north, d_east, variance):
-        """Move the horizontal position (and its history, which later fixes are compared with) by the
-        innovation, with the GPS's variance."""
-        pos = self.pos
-        self.pos = [pos[0] + d_north, pos[1] + d_east, pos[2]]
-        self.hist[:, 1] += d_north
-        self.hist[:, 2] += d_east
-        for axis in (0, 1):
-            self.s[k.EST_COV + 3 * axis:k.EST_COV + 3 * axis + 2] = (variance, 0.0)
-        self._view = None
 
     def _event(self, text, severity):
         if self.on_event is not None:

@@ -9,8 +9,9 @@ vehicle_local_position_setpoint and the controls (actuator_outputs: our normaliz
 outputs, not PWM). Parameters go in as initial values and as changes, STATUSTEXTs as LOGGING.
 
 Timestamps are the autopilot's simulated microseconds, so a lockstep run's log is the same for a
-seed; only INFO holds the wall-clock date. The file is flushed every FLUSH_PERIOD_S of simulated time
-and at disarm or stop: a crash leaves a log readable up to its last flushed block.
+seed; only INFO holds the wall-clock date. The file is flushed every FLUSH_PERIOD_S of wall time
+(at --speedup max a simulated second passes in milliseconds) and at disarm or stop: a crash leaves a
+log readable up to its last flushed block.
 """
 import math
 import os
@@ -109,7 +110,8 @@ class FlightLog:
         self.store = LogStore(directory) if directory else None
         self.writer = None
         self.next_due_s = math.inf       # the outer layer calls sample() once the clock passes it
-        self.next_fast_s = self.next_medium_s = self.next_slow_s = self.next_status_s = self.next_flush_s = 0.0
+        self.next_fast_s = self.next_medium_s = self.next_slow_s = self.next_status_s = 0.0
+        self.next_flush_wall = 0.0
         self.topics = {}
         self.problem_reported = False
         ap.params.listeners.append(self.parameter_changed)
@@ -147,7 +149,7 @@ class FlightLog:
         w.start_data()
         self.store.prune(KEEP_LOGS, spare=w.path)
         self.next_fast_s = self.next_medium_s = self.next_slow_s = self.next_status_s = ap.clock.sim_s
-        self.next_flush_s = ap.clock.sim_s + FLUSH_PERIOD_S
+        self.next_flush_wall = time.monotonic() + FLUSH_PERIOD_S
         self.next_due_s = ap.clock.sim_s
         self.sample(ap.clock.sim_s)
         w.flush()
@@ -195,17 +197,16 @@ class FlightLog:
             if now_s >= self.next_slow_s:
                 self.next_slow_s = _next(self.next_slow_s, SLOW_PERIOD_S, now_s)
                 self._slow(now_us)
+                if time.monotonic() >= self.next_flush_wall:
+                    self.next_flush_wall = time.monotonic() + FLUSH_PERIOD_S
+                    self.writer.flush()
             if now_s >= self.next_status_s:
                 self._status(now_us)
-            if now_s >= self.next_flush_s:
-                self.next_flush_s = _next(self.next_flush_s, FLUSH_PERIOD_S, now_s)
-                self.writer.flush()
         except OSError as exc:
             self._report(exc)
             self.close()
             return
-        self.next_due_s = min(self.next_fast_s, self.next_medium_s, self.next_slow_s, self.next_status_s,
-                              self.next_flush_s)
+        self.next_due_s = min(self.next_fast_s, self.next_medium_s, self.next_slow_s, self.next_status_s)
 
     def _fast(self, now_us):
         ap, t = self.ap, self.topics

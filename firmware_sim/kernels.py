@@ -1,8 +1,9 @@
-"""The autopilot's compiled layer (firmware_sim/c, built by `make install`) through ctypes: the
-estimator's per-sample filters, the helicopter's inner loops, and the loop that runs them against a
-plant hosted in this process for every sensor cycle between two runs of the Python outer layer.
+"""The autopilot's compiled layer (firmware_sim/c, built by `make install`): the estimator's
+per-sample filters, the helicopter's inner loops, and the loop that runs them against a plant hosted
+in this process for every sensor cycle between two runs of the Python outer layer.
 
-The state layouts are kernels.h's, read from the library by name (one definition, in C).
+The state layouts are kernels.h's, read from the library by name through ctypes (one definition, in
+C); the functions are the extension module's own (module.c).
 """
 import ctypes
 
@@ -11,7 +12,6 @@ import numpy as np
 from . import _kernels
 
 lib = ctypes.CDLL(_kernels.__file__)
-_double_p = ctypes.POINTER(ctypes.c_double)
 
 
 def layout(name: str) -> int:
@@ -50,37 +50,36 @@ R_N, RG_N, RSP_N, R_CROSS_TRACK, R_ALONG_TRACK = (_layout(n) for n in ("R_N", "R
                                                                       "R_ALONG_TRACK"))
 
 
-def pointer(array: np.ndarray):
-    """A double* into a contiguous float64 array, made once and passed on every call (the array
-    must outlive it)."""
+def pointer(array: np.ndarray) -> int:
+    """The address of a contiguous float64 array, what the compiled functions take for an array;
+    made once and passed on every call (the array must outlive it)."""
     assert array.dtype == np.float64 and array.flags.c_contiguous
-    return array.ctypes.data_as(_double_p)
+    return array.ctypes.data
 
 
-def _declare(name, restype, *argtypes):
-    fn = getattr(lib, name)
-    fn.restype, fn.argtypes = restype, list(argtypes)
-    return fn
-
-
-_d, _i, _p = ctypes.c_double, ctypes.c_int, _double_p
-est_sample = _declare("coop_est_sample", None, _p, _p, _p, _p, _d)
-est_truth = _declare("coop_est_truth", None, _p, _p, _p)
-est_correct = _declare("coop_est_correct", None, _p, _i, _d, _d, _d, _d)
-est_state_at = _declare("coop_est_state_at", None, _p, _p, _d, _p)
-est_history_refresh = _declare("coop_est_history_refresh", None, _p, _p)
-mag_yaw = _declare("coop_mag_yaw", _i, _d, _d, _d, _d, _d, _p)
-heli_begin_cycle = _declare("coop_heli_begin_cycle", _d, _p, _p, _d)
-heli_inner = _declare("coop_heli_inner", None, _p, _p, _p, _d)
-rover_control = _declare("coop_rover_control", None, _p, _p, _p, _p, _d, _p)
-heli_outer = _declare("coop_heli_outer", None, _p, _p, _p, _p, _p, _d)
+# The compiled functions (kernels.h says what each does), called with pointer()s and numbers: Python
+# C functions (module.c), as a ctypes call's argument conversion cost more than the work.
+est_sample = _kernels.est_sample                    # (s, hist, params, sample, now_s)
+est_truth = _kernels.est_truth                      # (s, truth, origin_ned)
+est_correct = _kernels.est_correct                  # (s, axis, innov_pos, innov_vel, r_pos, r_vel)
+est_state_at = _kernels.est_state_at                # (s, hist, t, pos_vel_out)
+est_history_refresh = _kernels.est_history_refresh  # (s, hist)
+est_gps = _kernels.est_gps     # (s, hist, n, e, d, vn, ve, vd, eph_m, epv_m, gate, now_s, reset, innov_out) -> fused
+heli_begin_cycle = _kernels.heli_begin_cycle        # (s, g, dt) -> outer dt
+heli_inner = _kernels.heli_inner                    # (s, g, est, dt)
+heli_outer = _kernels.heli_outer                    # (o, s, og, est, sp, dt)
+rover_control = _kernels.rover_control              # (s, g, est, sp, dt, out)
+run_cycles = _kernels.run_cycles                    # (address of a Cycles, first_us, n, active, begun)
 
 
 class Cycles(ctypes.Structure):
     """kernels.h's coop_cycles: what one autopilot's compiled loop works on."""
-    _fields_ = [("plant", ctypes.c_void_p), ("est", _p), ("hist", _p), ("est_params", _p), ("heli_s", _p),
-                ("heli_g", _p), ("rover_s", _p), ("rover_g", _p), ("rover_sp", _p), ("controls", _p), ("sample", _p),
-                ("truth_origin", _p), ("period_us", ctypes.c_int64), ("period_s", _d), ("first_dt", _d)]
+    _fields_ = [(name, ctypes.c_void_p) for name in (       # the arrays: pointer()s
+        "plant", "est", "hist", "est_params", "heli_s", "heli_g", "rover_s", "rover_g", "rover_sp", "controls",
+        "sample", "truth_origin")] + [("period_us", ctypes.c_int64), ("period_s", ctypes.c_double),
+                                      ("first_dt", ctypes.c_double)]
 
-
-run_cycles = _declare("coop_run_cycles", None, ctypes.POINTER(Cycles), ctypes.c_int64, _i, _i, _i)
+    @property
+    def address(self) -> int:
+        """What run_cycles takes."""
+        return ctypes.addressof(self)

@@ -77,7 +77,7 @@ class CompiledHeliSim(HeliSim):
                 self.loop.heli_g = ctl.gains_ptr
             else:
                 self.out[:5] = 0.0
-            kernels.run_cycles(ctypes.byref(self.loop), self.cycle * PERIOD_US, n, self.active, begun)
+            kernels.run_cycles(self.loop.address, self.cycle * PERIOD_US, n, self.active, begun)
             est.changed()
             if self.active:
                 ctl.inner_cycles_done(n - 1 if begun else n)

@@ -10,6 +10,7 @@
 #define BARO_VARIANCE_M2 (0.2 * 0.2)
 #define NO_MEASUREMENT 1e6                        /* a variance that makes a measurement count for nothing */
 #define ALIGN_SAMPLES 5
+#define GPS_DELAY_S 0.1                           /* the GPS fix's latency: fused against the estimate of then */
 
 /* Python's min(max(x, lo), hi) */
 static double clamp(double x, double lo, double hi)
@@ -219,6 +220,56 @@ void coop_est_state_at(const double *s, const double *hist, double t, double *po
         pos_vel[i] = s[EST_POS + i];
         pos_vel[3 + i] = s[EST_VEL + i];
     }
+}
+
+/* max(x, floor) as Python's max(x, floor) takes it (x unless floor is greater). */
+static double at_least(double x, double floor)
+{
+    return floor > x ? floor : x;
+}
+
+/* The horizontal position moved by (d_north, d_east) with the given variance, its history too
+ * (later fixes are compared with it). */
+static void reset_horizontal(double *s, double *hist, double d_north, double d_east, double variance)
+{
+    s[EST_POS] += d_north;
+    s[EST_POS + 1] += d_east;
+    for (int k = 0; k < EST_HIST_LEN; k++) {
+        hist[k * EST_HIST_ROW + 1] += d_north;
+        hist[k * EST_HIST_ROW + 2] += d_east;
+    }
+    for (int axis = 0; axis < 2; axis++) {
+        s[EST_COV + 3 * axis] = variance;
+        s[EST_COV + 3 * axis + 1] = 0.0;
+    }
+}
+
+int coop_est_gps(double *s, double *hist, double pn, double pe, double pd, double vn, double ve, double vd,
+                 double eph_m, double epv_m, double gate, double now_s, int reset, double *innov_h)
+{
+    double past[6];
+    coop_est_state_at(s, hist, now_s - GPS_DELAY_S, past);
+    double r_h = at_least(eph_m, 0.3), r_v = at_least(epv_m, 0.5);
+    r_h = r_h * r_h * 0.25;
+    r_v = r_v * r_v * 0.25;
+    double innov[3] = {pn - past[0], pe - past[1], pd - past[2]};
+    double vel[3] = {vn, ve, vd};
+    double ratio_n = innov[0] * innov[0] / (s[EST_COV] + r_h);
+    double ratio_e = innov[1] * innov[1] / (s[EST_COV + 3] + r_h);
+    int fuse_h = (ratio_e > ratio_n ? ratio_e : ratio_n) <= gate * gate;      /* Python's max() */
+    innov_h[0] = innov[0];
+    innov_h[1] = innov[1];
+    if (!fuse_h && reset)
+        reset_horizontal(s, hist, innov[0], innov[1], r_h);
+    for (int axis = 0; axis < 3; axis++) {
+        double r_pos = axis == 2 ? r_v * 4 : r_h;         /* vertical trusts the barometer more */
+        if (axis < 2 && !fuse_h) {
+            innov[axis] = 0.0;
+            r_pos = NO_MEASUREMENT;
+        }
+        coop_est_correct(s, axis, innov[axis], vel[axis] - past[3 + axis], r_pos, 0.1 * 0.1);
+    }
+    return fuse_h;
 }
 
 void coop_est_sample(double *s, double *hist, const double *params, const double *m, double now_s)

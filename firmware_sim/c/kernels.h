@@ -50,6 +50,14 @@ void coop_est_correct(double *s, int axis, double innov_pos, double innov_vel, d
 void coop_est_state_at(const double *s, const double *hist, double t, double *pos_vel);
 /* Rewrite the newest history entry with the current estimate (after a correction at its time). */
 void coop_est_history_refresh(const double *s, double *hist);
+/* One GPS fix (position in the local frame's NED, velocity), fused against the estimate of
+ * GPS_DELAY_S before now_s, the correction applied now. Its horizontal position passes EKF2's
+ * innovation check when both axes' squared innovation is within gate^2 innovation variances; a
+ * fix that fails it fuses only its velocity, and with reset set first moves the horizontal
+ * position (and the history) onto the fix. Returns 1 when the horizontal position was fused;
+ * innov_h gets its north and east innovation. */
+int coop_est_gps(double *s, double *hist, double pn, double pe, double pd, double vn, double ve, double vd,
+                 double eph_m, double epv_m, double gate, double now_s, int reset, double *innov_h);
 /* Tilt-compensated magnetic heading (true north); returns 0 when the field is too weak to tell. */
 int coop_mag_yaw(double mx, double my, double mz, double roll, double pitch, double *heading);
 
