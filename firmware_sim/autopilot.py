@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from geodesy import distance_m
 
 from . import modes
+from .calibration import Calibration
 from .clock import Clock
 from .commander import Commander
 from .commands import CommandService
@@ -29,6 +30,7 @@ from .log_service import LogService
 from .mission import MissionItem, MissionService, check_coordinates
 from .mission_store import MissionStore
 from .navigator import Navigator
+from .offboard import OffboardInput
 from .params import ParamService, ParamStore
 from .state import VehicleState
 from .signing import Signing
@@ -82,10 +84,12 @@ class Autopilot:
         self.guidance = self.profile.make_guidance(self.est, self.params, self.controller, self.clock)
         self.navigator = Navigator(self.state, self.est, self.params, self.missions, self.clock, self,
                                    self.guidance)
+        self.offboard_input = OffboardInput(self.est, self.state, self.clock, self.navigator.guide.can_fly)
         self.mission_store = MissionStore(f"{param_file}.missions.json" if param_file else None, log)
         self.commander = Commander(self.state, self.est, self.params, self.navigator, self.missions,
                                    self.clock, self, self.allowed_modes())
         self.telemetry = Telemetry(self)
+        self.calibration = Calibration(self.clock, self.est, self.params, self.statustext, self._param_changed)
         self.commands = CommandService(self)
         self.signing = Signing(f"{param_file}.signing" if param_file else None, log)
         self.framer = Framer(sysid, self.signing)
@@ -170,6 +174,9 @@ class Autopilot:
         if its link is lossy."""
         self.broadcast(msg)
         peer.send_extra_copies(msg)
+
+    def _param_changed(self, name):
+        self.broadcast(self.param_service.value_message(self.params.index_of[name]))
 
     def _saturated(self, msg_type, fields):
         if msg_type not in self.saturated_types and msg_type != "STATUSTEXT":
@@ -327,7 +334,7 @@ class Autopilot:
             self._set_mode_message(msg)
         elif kind == "FOLLOW_TARGET":
             self._follow_target(msg)
-        elif kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"):
+        elif kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET"):
             self._offboard_setpoint(msg)
         elif kind == "MANUAL_CONTROL":
             self.navigator.manual = (max(-1.0, min(1.0, msg.x / 1000.0)), max(-1.0, min(1.0, msg.r / 1000.0)))
@@ -395,29 +402,15 @@ class Autopilot:
         self.navigator.follow_target = (tuple(ned), vel, self.clock.wall())
 
     def _offboard_setpoint(self, msg):
-        """Position or velocity setpoints (type_mask bits: 1-3 ignore position, 4-6 ignore velocity)."""
-        mask = msg.type_mask
-        use_pos = not mask & 0b111
-        use_vel = not mask & 0b111000
-        yaw = msg.yaw if not mask & (1 << 10) and math.isfinite(msg.yaw) else None
-        if msg.get_type() == "SET_POSITION_TARGET_GLOBAL_INT":
-            if self.est.frame is None:
-                return
-            alt = msg.alt + (self.state.home.alt_m if self.state.home and msg.coordinate_frame in
-                             (C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) else 0.0)
-            pos = self.est.frame.to_ned(msg.lat_int * 1e-7, msg.lon_int * 1e-7, alt) if use_pos else None
-        else:
-            if msg.coordinate_frame not in (C.MAV_FRAME_LOCAL_NED, C.MAV_FRAME_LOCAL_OFFSET_NED):
-                return
-            pos = (msg.x, msg.y, msg.z) if use_pos else None
-            if pos is not None and msg.coordinate_frame == C.MAV_FRAME_LOCAL_OFFSET_NED:
-                pos = tuple(self.est.pos[i] + pos[i] for i in range(3))
-        values = (pos or ()) + ((msg.vx, msg.vy, msg.vz) if use_vel else ())
-        if not all(math.isfinite(v) for v in values) or not (use_pos or use_vel):
-            return
-        vel = (msg.vx, msg.vy, msg.vz) if use_vel else None
-        self.navigator.offboard = ("position", tuple(pos), vel, yaw) if use_pos else ("velocity", vel, None, yaw)
-        self.commander.offboard_last_wall = self.clock.wall()
+        """SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT and SET_ATTITUDE_TARGET, read as PX4 reads them
+        (offboard.py: frames, type_mask). One it accepts is the setpoint OFFBOARD flies
+        and keeps the offboard stream fresh (mode entry, COM_OF_LOSS_T); a refusal says why."""
+        target, refusal = self.offboard_input.read(msg)
+        if refusal:
+            self.statustext(refusal, 4)
+        if target is not None:
+            self.navigator.offboard = target
+            self.commander.offboard_last_wall = self.clock.wall()
 
     def _setup_signing(self, peer, msg):
         """Only from this computer (PX4 trusts USB; a loopback peer is our equivalent): a stranger on
@@ -485,6 +478,8 @@ class Autopilot:
         """Home once there is a position, failsafes while armed, --autostart."""
         if self.state.home is None:
             self.commander.ensure_home()
+        if self.calibration.busy:
+            self.calibration.tick()
         if self.state.armed and self.clock.sim_s >= self.next_failsafe_check_s:
             # PX4's commander checks its failsafes at about this rate; every outer step would cost
             # the flight loop a tenth of its speed.
@@ -520,7 +515,7 @@ class Autopilot:
 
     def _autostart(self):
         """--autostart: arm and start the stored mission as soon as the vehicle is ready (sim time)."""
-        if self.commander.prearm_failure() is None and self.state.home is not None:
+        if self.commander.prearm_failure() is None and self.state.home is not None and not self.calibration.busy:
             self.commander.set_mode("AUTO.MISSION")
             if self.commander.arm() is None:
                 self.autostart = False

@@ -72,6 +72,7 @@ class CommandService:
             h.MAV_CMD_INJECT_FAILURE: self.inject_failure,
             h.MAV_CMD_CONDITION_YAW: self.condition_yaw,
             h.MAV_CMD_DO_FOLLOW: lambda c: self.mode("AUTO.FOLLOW_TARGET"),
+            h.MAV_CMD_PREFLIGHT_CALIBRATION: self.preflight_calibration,
         }
         self.handlers.update(ap.vehicle_commands(self))
         self._after_ack = []
@@ -115,8 +116,12 @@ class CommandService:
     def arm_disarm(self, c):
         force = int(c.p(2, 0)) in FORCE_ARM_MAGIC
         if c.p(1, 0) >= 0.5:
+            if self.ap.calibration.busy:          # PX4 refuses this before any check, forced or not
+                return TEMPORARILY_REJECTED, "Arming denied: calibrating"
             return self.refused(self.ap.commander.arm(force))
-        return self.refused(self.ap.commander.disarm(force))
+        # PX4 disarms a ground vehicle wherever it is (Commander::disarm): its land detector calls an
+        # armed UGV "in air" (navigator.py), which must not lock it armed.
+        return self.refused(self.ap.commander.disarm(force or not self.ap.navigator.guide.can_fly))
 
     def do_set_mode(self, c):
         base = int(c.p(1, 0))
@@ -235,9 +240,14 @@ class CommandService:
     def run_prearm_checks(self, c):
         if self.ap.state.armed:
             return DENIED, "Pre-arm checks: vehicle is armed"
-        reason = self.ap.commander.prearm_failure()
+        reason = "calibrating" if self.ap.calibration.busy else self.ap.commander.prearm_failure()
         self.ap.statustext(f"Preflight fail: {reason}" if reason else "Pre-arm checks passed", 4 if reason else 6)
         return ACCEPTED
+
+    def preflight_calibration(self, c):
+        """calibration.py; params 5 and 6 of a COMMAND_INT arrive as x, y (degrees here, as PX4 scales them)."""
+        p5, p6 = (v if math.isfinite(v) else 0.0 for v in (c.lat_deg, c.lon_deg))
+        return self.ap.calibration.command((c.p(1, 0), c.p(2, 0), c.p(3, 0), c.p(4, 0), p5, p6), self.ap.state.armed)
 
     def inject_failure(self, c):
         if not self.ap.params["SYS_FAILURE_EN"]:

@@ -60,7 +60,9 @@ class Navigator:
         self.landed_since_s = None
         self.follow_target = None   # (ned, vel_ned, wall_time)
         self.landing_target = None  # (ned, wall_time) from LANDING_TARGET
-        self.offboard = None        # (kind, point_or_velocity, yaw)
+        self.offboard = None        # offboard.Offboard: the last accepted offboard setpoint
+        self.climb_down = None      # hold: finish this climb (NED down) first (a goto during a takeoff)
+        self._takeoff_left = None   # the takeoff a switch to hold interrupted (its NED down)
         self.manual = (0.0, 0.0)
         self.setpoint = Setpoint()
         self._ned_frame, self._ned_cache = None, {}      # mission coordinates already converted
@@ -102,6 +104,10 @@ class Navigator:
             self.mission_state = PAUSED
         self.phase = None
         self.orbit = None
+        # A switch to hold during a takeoff (MAVSDK's goto_location() sends HOLD, then DO_REPOSITION):
+        # a reposition in that hold first finishes the climb, as PX4 does (reposition()).
+        self._takeoff_left = self.takeoff_down if old == "AUTO.TAKEOFF" and self.guide.can_fly else None
+        self.climb_down = None
         self.takeoff_down = None
         if new == "AUTO.MISSION":
             self._resume_mission()
@@ -135,11 +141,15 @@ class Navigator:
         """The mode asked for is the one flying: nothing changes (a new DO_ORBIT sets its own circle)."""
 
     def reposition(self, ned, yaw_rad=None):
+        """DO_REPOSITION in hold: fly to ned. A helicopter still taking off (spooling up on the ground
+        or climbing) when it came first climbs to its takeoff altitude, then flies there (PX4)."""
         self.hold_target = tuple(ned)
         self.orbit = None
         self.leg_origin = tuple(self.est.pos)
         if yaw_rad is not None and math.isfinite(yaw_rad):
             self.hold_yaw = yaw_rad
+        if self._takeoff_left is not None and self.state.armed:
+            self.climb_down, self._takeoff_left = self._takeoff_left, None
 
     def braking_point(self):
         """Where the vehicle comes to rest from its ground speed at the planned deceleration: PX4's
@@ -179,7 +189,11 @@ class Navigator:
 
     def _landed_state(self, sp):
         if not self.guide.can_fly:
-            self.state.landed_state = C.MAV_LANDED_STATE_ON_GROUND
+            # PX4's RoverLandDetector: landed while disarmed, and where Return mode has brought it home
+            # (unless RTL_LAND_DELAY is -1); armed anywhere else it is "in air" (MAVSDK's in_air).
+            home = self.phase == "home" and self.state.mode == "AUTO.RTL" and self.p["RTL_LAND_DELAY"] >= 0
+            self.state.landed_state = C.MAV_LANDED_STATE_ON_GROUND if sp is None or home \
+                else C.MAV_LANDED_STATE_IN_AIR
             return
         if self.guide.landed:
             state = C.MAV_LANDED_STATE_TAKEOFF if sp is not None and sp.kind == "trajectory" \
@@ -191,11 +205,16 @@ class Navigator:
         self.state.landed_state = state
 
     def _auto_disarm(self):
-        """A helicopter that has landed in an automatic mode disarms after COM_DISARM_LAND seconds."""
-        if not self.guide.can_fly or self.setpoint.kind != "ground" or "COM_DISARM_LAND" not in self.p:
+        """A vehicle that has landed in an automatic mode disarms after COM_DISARM_LAND seconds: a helicopter
+        on the ground, a UGV that Return mode brought home (PX4's commander on its land detector)."""
+        if not self.guide.can_fly:
+            if self.state.landed_state != C.MAV_LANDED_STATE_ON_GROUND:
+                self.landed_since_s = None
+                return
+        elif self.setpoint.kind != "ground":
             self.landed_since_s = None
             return
-        if self.phase != "landed":
+        elif self.phase != "landed":
             return
         if self.landed_since_s is None:
             self.landed_since_s = self.clock.sim_s
@@ -216,6 +235,12 @@ class Navigator:
 
     # --- modes ------------------------------------------------------------------------------------
     def _hold_step(self):
+        if self.climb_down is not None:
+            sp, done = self.guide.takeoff(self.climb_down)
+            if not done:
+                return sp
+            self.climb_down = None
+            self.events.statustext("Takeoff complete: flying to the reposition target", 6)
         return self.guide.hold(self.hold_target, self.hold_yaw)
 
     def _orbit_step(self):
@@ -345,14 +370,20 @@ class Navigator:
         return min(reference, home.ned[2] + self.p["FLW_TGT_HT"] - FOLLOW_FLOOR_M)
 
     def _offboard_step(self):
-        if self.offboard is None:
+        o = self.offboard
+        if o is None:
             return self.guide.hold(None, None)
-        kind, value, vel, yaw = self.offboard
-        if kind == "position":
-            if self.guide.can_fly:
-                return self.guide.track_point(value, vel, yaw)
-            return self.guide.goto(value, None, self.p["MPC_XY_CRUISE"], stop=True, yaw=yaw)
-        return self.guide.velocity(value, yaw)
+        if not self.guide.can_fly:
+            if o.kind == "position":
+                return self.guide.goto(o.position, None, self.p["MPC_XY_CRUISE"], stop=True, yaw=o.yaw)
+            if o.kind == "velocity":
+                return self.guide.velocity(o.velocity, o.yaw)
+            return self.guide.hold(None, None)
+        if o.kind == "attitude":
+            return self.guide.attitude(o.attitude, o.body_rates, o.thrust)
+        if o.kind == "position":
+            return self.guide.track_point(o.position, o.velocity, o.yaw, o.yaw_rate)
+        return self.guide.velocity(o.velocity, o.yaw, o.yaw_rate)
 
     # --- mission execution -----------------------------------------------------------------------
     def _mission_step(self) -> Setpoint:
@@ -506,9 +537,10 @@ class Navigator:
         return self.guide.hold(None, None)
 
     def _mission_rtl(self, seq):
-        """A NAV_RETURN_TO_LAUNCH item hands over to Return mode, as PX4 does: the item is reached (the
-        mission finished if it was the last) and the vehicle reports AUTO.RTL while it returns."""
-        self._advance(seq)
+        """A NAV_RETURN_TO_LAUNCH item hands over to Return mode, as PX4 does: the mission moves past it (is
+        finished if it was the last) with no MISSION_ITEM_REACHED, which PX4 does not send for it (MAVSDK's
+        is_mission_finished counts on that), and the vehicle reports AUTO.RTL while it returns."""
+        self._advance(seq, notify=False)
         if self.state.home is not None:
             self.events.switch_mode("AUTO.RTL")
         return self.guide.hold(None, None)

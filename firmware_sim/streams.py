@@ -240,7 +240,7 @@ class Telemetry:
             healthy |= C.MAV_SYS_STATUS_SENSOR_BATTERY
         if self.ap.commander.geofence.check(self.ap.clock.sim_s) is None:
             healthy |= C.MAV_SYS_STATUS_GEOFENCE
-        if self.ap.commander.prearm_failure() is None:
+        if self.ap.commander.prearm_failure() is None and not self.ap.calibration.busy:   # calibrating: not armable
             healthy |= C.MAV_SYS_STATUS_PREARM_CHECK
         if self.ap.commander.manual_fresh(self.ap.clock.wall()):
             healthy |= C.MAV_SYS_STATUS_SENSOR_RC_RECEIVER

@@ -31,6 +31,16 @@ one at the upper limit).
 Hooks for ACRO/STAB-like tests: ``rate_setpoint_override`` (p, q, r) rad/s replaces the attitude
 loop, ``attitude_setpoint_override`` (roll, pitch, yaw) rad replaces the horizontal loops; the
 altitude loop keeps flying the setpoint in both.
+
+Offboard attitude (``attitude`` setpoints, PX4's SET_ATTITUDE_TARGET): the same two paths, from the
+setpoint instead of the hooks. An attitude target (absolute: no hover roll trim is added, as PX4 flies
+what it is sent) replaces the horizontal loops; a body-rate target replaces the attitude loop too (the
+attitude targets follow the estimate, so leaving it is bumpless). A thrust replaces the altitude loop:
+normalised thrust T (0..1, PX4's collective thrust) maps on the linear thrust model to
+H_COL_ZERO_THRST + (hover - H_COL_ZERO_THRST) * T / MPC_THR_HOVER, so MPC_THR_HOVER (0.5) hovers at the
+learned hover collective whatever the tilt (no tilt boost, as PX4 applies offboard thrust), limited
+to H_COL_MIN..H_COL_MAX; the climb integrator is held at zero meanwhile. No thrust: the altitude
+loop holds the altitude. On the ground before the rotor is spooled, nothing of it applies.
 """
 import math
 
@@ -188,6 +198,8 @@ class HeliController:
         self.outputs = [0.0] * 16
         self.rate_setpoint_override = None
         self.attitude_setpoint_override = None
+        self._sp_rates = None                  # an attitude setpoint's body rates, as of the last outer run
+        self._sp_thrust = None                 # ... and its thrust
         self.inner = inner_loop.new_state()    # shaping, reference model, rate PID, targets (kernels.h S_*)
         self.outer = np.zeros(O_N)             # the outer loops' integrators, detectors, modes (O_*)
         self.og = np.zeros(len(_GAINS))        # their gains (OG_*)
@@ -253,6 +265,7 @@ class HeliController:
         o[O_HOVER_COL] = hover
         self.collective = self.collective_cmd = self.p["H_COL_LAND_MIN"]
         self.cycle = 0
+        self._sp_rates = self._sp_thrust = None
 
     def attitude_target(self):
         """(quaternion, body-rate set-point [rad/s], thrust 0..1) for ATTITUDE_TARGET: the shaped target
@@ -315,6 +328,9 @@ class HeliController:
             self._load_params()
         kind = getattr(sp, "kind", None)
         landed = self.outer[O_LANDED] != 0.0
+        offboard = None
+        if kind == "attitude":                     # the outer loops hold what the attitude leaves to them
+            offboard, sp, kind = sp, _HOLD, "trajectory"
         if kind not in ("ground", "trajectory", "land"):
             if kind == "idle" or landed:
                 self._idle(self.outputs)
@@ -329,15 +345,40 @@ class HeliController:
         if self.cycle >= self.outer_div or self.outer[O_MODE] == 0:
             self.cycle = 0
             inner = self.inner
-            self._setpoint_numbers(sp, kind)
+            self._setpoint_numbers(sp, kind, offboard if kind == "trajectory" else None, est)
             kernels.heli_outer(self.outer_ptr, self.inner_ptr, self.og_ptr, est.ptr, self.sp_ptr,
                                float(inner[S_OUTER_DT]))
             inner[S_OUTER_DT] = 0.0
+            if offboard is not None:
+                # What the outer loops held for the attitude (position, heading) is stale once it ends:
+                # whatever holds next holds it from where the vehicle is then.
+                self.outer[[O_HOLD, O_HOLD + 1, O_HOLD + 2, O_HOLD_YAW]] = math.nan
+                if self._sp_thrust is not None and self.outer[O_MODE] == _KIND["trajectory"]:
+                    self._thrust_to_collective(self._sp_thrust)
         self._inner_inputs()
         return True
 
-    def _setpoint_numbers(self, sp, kind):
-        """What the outer loops fly, sanitised: any axis may be None, NaN or junk (-> not given)."""
+    def collective_for_thrust(self, thrust):
+        """PX4's normalised collective thrust (0..1) as collective, on the linear thrust model about
+        the learned hover collective (module doc)."""
+        p, c0 = self.p, self.p["H_COL_ZERO_THRST"]
+        thrust = min(max(thrust, 0.0), 1.0)
+        col = c0 + (float(self.outer[O_HOVER_COL]) - c0) * thrust / max(p["MPC_THR_HOVER"], 0.05)
+        return min(max(col, p["H_COL_MIN"]), p["H_COL_MAX"])
+
+    def _thrust_to_collective(self, thrust):
+        """An offboard thrust replaces the altitude loop's collective (after it ran: its detectors keep
+        working on the collective flown); its climb integrator and altitude hold start afresh after."""
+        col = self.collective_for_thrust(thrust)
+        o = self.outer
+        self.inner[S_COLLECTIVE_CMD] = col
+        o[O_VZ_INT] = 0.0
+        o[O_SAT_COL_LOW] = col <= self.p["H_COL_MIN"]
+        o[O_SAT_COL_HIGH] = col >= self.p["H_COL_MAX"]
+
+    def _setpoint_numbers(self, sp, kind, offboard=None, est=None):
+        """What the outer loops fly, sanitised: any axis may be None, NaN or junk (-> not given).
+        offboard: an ``attitude`` setpoint whose attitude or rates replace the horizontal loops."""
         nan = math.nan
         if kind == "land":
             target, vel = _vector(sp.target_ned, nan), _vector(sp.target_velocity_ned, nan)
@@ -350,12 +391,24 @@ class HeliController:
             target = vel = _NAN3
             acc, yaw_rate, descent = _ZERO3, 0.0, nan
         override = self.attitude_setpoint_override
+        rates = thrust = None
+        if offboard is not None:
+            rates = getattr(offboard, "body_rates_rad_s", None)
+            rates = None if rates is None else _vector(rates, 0.0)
+            attitude = getattr(offboard, "attitude_rad", None)
+            if rates is not None or attitude is None:
+                # body rates (or nothing usable): the attitude targets follow the vehicle
+                attitude = tuple(float(v) for v in est.euler) if est is not None else (0.0, 0.0, nan)
+            override = attitude
+            thrust = _finite(getattr(offboard, "thrust", None), None)
+        self._sp_rates, self._sp_thrust = rates, thrust
         if override is None:
             att = (0.0, 0.0, 0.0, 0.0)
         else:
             att = (1.0, _finite(override[0], 0.0), _finite(override[1], 0.0), _finite(override[2], nan))
+        rate_override = self.rate_setpoint_override is not None or rates is not None
         self.sp[:] = (_KIND[kind], *target, *vel, *acc, _finite(getattr(sp, "yaw_rad", None), nan), yaw_rate,
-                      descent, *att, 0.0 if self.rate_setpoint_override is None else 1.0)
+                      descent, *att, 1.0 if rate_override else 0.0)
 
     def inner_cycles_left(self):
         """Cycles the inner loops may run, this one included, before the outer loops are due."""
@@ -385,6 +438,8 @@ class HeliController:
         inner, o = self.inner, self.outer
         inner[S_ON_GROUND] = 1.0 if o[O_LANDED] or o[O_LAND_MAYBE] else 0.0
         override = self.rate_setpoint_override
+        if self._sp_rates is not None:             # an offboard body-rate target, once the rotor flies
+            override = self._sp_rates if o[O_MODE] == _KIND["trajectory"] else None
         if override is None:
             if inner[S_OVERRIDE]:
                 inner[S_OVERRIDE] = 0.0

@@ -167,15 +167,33 @@ class HeliGuidance:
                             yaw_rad=self._yaw(None))
         return Setpoint("trajectory", target_ned=goal, velocity_ned=(vel[0], vel[1], 0.0), yaw_rad=self._yaw(None))
 
-    def track_point(self, point, vel=None, yaw=None):
+    def _heading(self, yaw, yaw_rate):
+        """(yaw, yaw-rate feed-forward) of an offboard setpoint, as PX4's offboard flies them: a yaw holds
+        that heading (the rate, if also given, is its feed-forward); a rate alone turns the heading at
+        that rate (yaw None: the controller integrates its held heading); neither holds the heading."""
+        rate = yaw_rate if yaw_rate is not None and math.isfinite(yaw_rate) else None
+        if rate is not None and (yaw is None or not math.isfinite(yaw)):
+            self.yaw_hold = None            # whatever holds the heading next starts from where it is then
+            return None, rate
+        return self._yaw(yaw), rate or 0.0
+
+    def track_point(self, point, vel=None, yaw=None, yaw_rate=None):
         """A position (+ velocity feed-forward) setpoint as given, e.g. from offboard."""
         self.key = "offboard"
+        yaw, rate = self._heading(yaw, yaw_rate)
         return Setpoint("trajectory", target_ned=tuple(point), velocity_ned=tuple(vel) if vel else None,
-                        yaw_rad=self._yaw(yaw))
+                        yaw_rad=yaw, yaw_rate_rad_s=rate)
 
-    def velocity(self, vel_ned, yaw=None):
+    def velocity(self, vel_ned, yaw=None, yaw_rate=None):
         self.key = "velocity"
-        return Setpoint("trajectory", target_ned=None, velocity_ned=tuple(vel_ned), yaw_rad=self._yaw(yaw))
+        yaw, rate = self._heading(yaw, yaw_rate)
+        return Setpoint("trajectory", target_ned=None, velocity_ned=tuple(vel_ned), yaw_rad=yaw, yaw_rate_rad_s=rate)
+
+    def attitude(self, attitude=None, body_rates=None, thrust=None):
+        """Offboard attitude or body rates (+ thrust): the controller's inner loops fly them directly."""
+        self.key = "attitude"
+        self.yaw_hold = None
+        return Setpoint("attitude", attitude_rad=attitude, body_rates_rad_s=body_rates, thrust=thrust)
 
     def manual(self, sticks, mode):
         throttle, steer = sticks

@@ -85,6 +85,10 @@ HELI_PARAMS = list(COMMON_PARAMS) + [
     # Linear thrust model T = W (c - c0) / (c_hover - c0) for the acceleration -> collective map and
     # the tilt boost; c0 is where the hover slope (233 N per unit, inflow included) meets zero thrust.
     fparam("H_COL_ZERO_THRST", 0.11, -0.5, 0.5, "zero-thrust collective of the linear thrust model [-1..1]"),
+    # Offboard SET_ATTITUDE_TARGET thrust (PX4's normalised collective thrust 0..1) -> collective on the
+    # same linear model: thrust 0 -> H_COL_ZERO_THRST, MPC_THR_HOVER -> the (learned) hover collective.
+    fparam("MPC_THR_HOVER", 0.5, 0.1, 0.8, "normalised thrust of a hover (offboard attitude and rate "
+           "setpoints): thrust T gives T / MPC_THR_HOVER times the hover lift"),
     fparam("H_COL_MIN", -0.3, -1, 0.5, "minimum collective in flight [-1..1]"),
     fparam("H_COL_MAX", 0.95, 0.5, 1, "maximum collective [-1..1]"),
     fparam("H_COL_LAND_MIN", 0.0, -1, 0.5, "collective on the ground and after touchdown (~zero thrust) [-1..1]"),

@@ -5,6 +5,8 @@ from ..params import COMMON_PARAMS, fparam, iparam
 ROVER_PARAMS = [p for p in COMMON_PARAMS if p.name not in ("MPC_XY_CRUISE", "NAV_ACC_RAD")] + [
     fparam("MPC_XY_CRUISE", 2.0, 0.1, 5.0, "mission cruise speed [m/s]"),
     fparam("NAV_ACC_RAD", 1.0, 0.05, 50, "waypoint acceptance radius [m]"),
+    fparam("COM_DISARM_LAND", 2.0, 0, 60, "disarm this long after Return mode brought the rover home [s], 0 = never"),
+    fparam("RTL_LAND_DELAY", 0.0, -1, 300, "after Return: -1 stays armed at home (PX4: 'in air'), else counts as landed"),
     fparam("RO_SPEED_LIM", 4.5, 0.1, 5.0, "maximum ground speed [m/s]"),
     fparam("RO_ACCEL_LIM", 1.0, 0.1, 7.0, "acceleration limit [m/s^2]"),
     fparam("RO_DECEL_LIM", 1.5, 0.1, 4.0, "deceleration limit [m/s^2]"),
