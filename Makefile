@@ -4,8 +4,29 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench sitl clean record-golden fuzz
+.PHONY: install mavsdk3 demo test bench sitl clean record-golden fuzz
 
+
+# A second, small venv for scripts written against MAVSDK-Python 3.x (the gRPC package with its bundled
+# mavsdk_server): it has the same package name as the 4.x binding in .venv, so it cannot live there.
+# It holds the pinned mavsdk and its dependencies only; the stamp names the version, so a new pin rebuilds it.
+# tests/test_mavsdk3_scripts.py runs tests/mavsdk3/*.py with its python (MAVSDK3_PYTHON); the last step
+# checks that the bundled mavsdk_server runs on this machine.
+MAVSDK3_VERSION := 3.17.4
+VENV3 := .venv-mavsdk3
+PY3 := $(VENV3)/bin/python
+STAMP3 := $(VENV3)/.installed-$(MAVSDK3_VERSION)
+
+$(STAMP3):
+	rm -rf $(VENV3)
+	$(PYTHON) -m venv $(VENV3)
+	$(PY3) -m pip install --quiet --disable-pip-version-check 'mavsdk==$(MAVSDK3_VERSION)'
+	$(PY3) -W ignore -c 'import os, subprocess, mavsdk; \
+		subprocess.run([os.path.join(os.path.dirname(mavsdk.__file__), "bin", "mavsdk_server"), "--help"], \
+		               check=True, stdout=subprocess.DEVNULL, timeout=20)'
+	touch $(STAMP3)
+
+mavsdk3: $(STAMP3)
 
 $(STAMP): pyproject.toml setup.py
 	$(PYTHON) -m venv $(VENV)
@@ -28,8 +49,8 @@ $(CBUILT): $(STAMP) $(CSOURCES)
 demo: install
 	$(PY) -m gcs fly missions/cell_tower.json --speedup $(or $(SPEEDUP),max)
 
-test: install
-	$(PY) -m pytest -q tests
+test: install $(STAMP3)
+	MAVSDK3_PYTHON=$(abspath $(PY3)) $(PY) -m pytest -q tests
 
 bench: install
 	$(PY) -m tests.bench
@@ -49,4 +70,4 @@ sitl: install
 	$(PY) -m bridge up --vehicles $(or $(VEHICLES),rover) --speedup $(or $(SPEEDUP),1)
 
 clean:
-	rm -rf $(VENV) var runs .pytest_cache
+	rm -rf $(VENV) $(VENV3) var runs .pytest_cache
