@@ -50,6 +50,7 @@ class RoverController:
         self.s = np.zeros(kernels.R_N)            # the loops' state (kernels.h R_*)
         self.g = np.zeros(kernels.RG_N)           # their gains (RG_*)
         self.sp = np.zeros(kernels.RSP_N)         # the setpoint they fly (RSP_*)
+        self._sp_written = None                   # the Setpoint self.sp holds
         self.out = np.zeros(4)
         self.s_ptr, self.g_ptr = kernels.pointer(self.s), kernels.pointer(self.g)
         self.sp_ptr, self.out_ptr = kernels.pointer(self.sp), kernels.pointer(self.out)
@@ -92,7 +93,12 @@ class RoverController:
         self.cycle += n
 
     def set_setpoint(self, sp):
-        """The setpoint as the compiled loops read it (kernels.h RSP_*, in that order)."""
+        """The setpoint as the compiled loops read it (kernels.h RSP_*, in that order). Written once per
+        Setpoint: the navigator makes a new one when it changes (10 Hz), never changes one in place, and
+        this runs at every outer step (50 Hz)."""
+        if sp is self._sp_written:
+            return
+        self._sp_written = sp
         target, origin, nxt, vel, yaw, manual = (sp.target_ned, sp.origin_ned, sp.next_ned, sp.velocity_ned,
                                                  sp.yaw_rad, sp.manual)
         self.sp[:] = (
