@@ -23,8 +23,8 @@ FLOAT_EXTREMES = (0.0, -0.0, math.nan, math.inf, -math.inf, FLOAT32_MAX, -FLOAT3
 GCS_HANDLED = ("HEARTBEAT", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "MISSION_REQUEST_LIST",
                "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_SET_CURRENT", "MISSION_ACK", "MISSION_ITEM_INT",
                "MISSION_ITEM", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "FOLLOW_TARGET",
-               "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "MANUAL_CONTROL", "PING",
-               "TIMESYNC", "FILE_TRANSFER_PROTOCOL", "LANDING_TARGET", "SETUP_SIGNING",
+               "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET",
+               "MANUAL_CONTROL", "PING", "TIMESYNC", "FILE_TRANSFER_PROTOCOL", "LANDING_TARGET", "SETUP_SIGNING",
                "LOG_REQUEST_LIST", "LOG_REQUEST_DATA", "LOG_REQUEST_END", "LOG_ERASE")
 # Writes the vehicle acknowledges: not in the random stream, but in the writes phase (writes.py), where
 # each acknowledged change is recorded. SETUP_SIGNING stays in the stream, addressed to another system.
