@@ -17,8 +17,8 @@ from tests.test_hosted_plant import read_truth
 
 M = mavutil.mavlink
 ROVERS = HELIS = 10
-ROVER_DELAY_S = 22.0          # the rovers wait until the helicopters have left their decks
-SIM_S = 60.0
+ROVER_DELAY_S = 16.0          # the rovers wait until the helicopters have left their decks (about 12 s)
+SIM_S = 36.0                  # all done by about 25 s
 
 
 def missions(tmp_path, kinds):
@@ -63,7 +63,7 @@ def test_twenty_vehicles_at_real_time_each_reach_their_goal(tmp_path):
             proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
             assert proc.wait(timeout=SIM_S + 120) == 0, open(log_path).read()[-3000:]
         stack_log = open(log_path).read()
-        # Real time: the simulated minute took a minute of wall time (within 2 %).
+        # Real time: the simulated run took as long in wall time (within 2 %).
         factor = float(stack_log.split("(simulated ")[1].split("x real time")[0])
         assert factor > 0.98, f"the stack fell behind real time: {factor:.3f}x"
         vehicles = {v.sysid: v for v in gcs.vehicles.values()}
