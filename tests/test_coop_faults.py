@@ -138,7 +138,7 @@ def test_battery_runs_low_early(tmp_path):
                             {"meet_point_ned": [20.0, 0.0], "ugv_speed_m_s": 0.5, "cruise_alt_m": 6.0,
                              "inspect_radius_m": 4.0, "recharge_to": 0.9}, towers)
     offset = 57
-    run = PlannerRun(str(tmp_path), mission, offset, ["--speedup", "6", "--gcs-port", str(15000 + offset)])
+    run = PlannerRun(str(tmp_path), mission, offset, ["--speedup", "12", "--gcs-port", str(15000 + offset)])
     heli = None
     try:
         # Failure injection is enabled before the inspection starts, so the fault itself is one command.
