@@ -10,6 +10,7 @@
   at a mission's end. Progress reaches total/total, is_mission_finished() is true, and the script
   disarms it itself, which lands it (in_air false).
 """
+import contextlib
 import math
 import threading
 
@@ -73,80 +74,78 @@ class ExampleScript:
             self.ended.set()
 
 
-@pytest.mark.timeout(60)
-def test_mission_example_with_rtl_ends_by_itself(stack):
+@contextlib.contextmanager
+def mission_example(stack, return_to_launch):
+    """The example's first steps: the plan uploaded (with or without its RTL), the rover armable. Yields
+    (mission, telemetry, action, script, wire)."""
     wire = Wire(stack.gcs_url())
     wire.start()
     try:
         with mavsdk_system(stack) as system:
             mission, telemetry, action = Mission(system), Telemetry(system), Action(system)
             script = ExampleScript(mission, telemetry)
-            mission.set_return_to_launch_after_mission(True)
+            mission.set_return_to_launch_after_mission(return_to_launch)
             mission.upload_mission(plan())
             wait_healthy_and_armable(telemetry)
-            assert not telemetry.in_air() and telemetry.landed_state() == LandedState.ON_GROUND
-            home = telemetry.home()
-            action.arm()
-            wait_until(lambda: telemetry.landed_state() == LandedState.IN_AIR, 3.0,
-                       lambda: f"an armed PX4 rover is 'in air'; {wire.summary()}")
-            mission.start_mission()
-            assert script.ended.wait(40.0), \
-                f"in_air never went true then false: {script.in_air}; progress {script.progress}; {wire.summary()}"
-
-            total = len(WAYPOINTS_NE)
-            assert script.progress[-1] == (total, total), f"progress ended at {script.progress[-1]}"
-            assert mission.is_mission_finished(), f"is_mission_finished() false; {wire.summary()}"
-            currents = [c for c, _ in script.progress]
-            assert currents == sorted(currents), f"progress went backwards: {script.progress}"
-            assert telemetry.flight_mode() == FlightMode.RETURN_TO_LAUNCH
-            assert telemetry.landed_state() == LandedState.ON_GROUND
-            assert dist_to(telemetry.position(), home.latitude_deg, home.longitude_deg) < 1.5, "landed away from home"
-            wait_until(lambda: not telemetry.armed(), 5.0,
-                       lambda: f"no auto-disarm after COM_DISARM_LAND at home; {wire.summary()}")
-
-            # On the wire: the RTL item (seq 3) is never "reached"; MISSION_CURRENT says complete, of 4 items.
-            reached = [m.seq for m in wire.of("MISSION_ITEM_REACHED")]
-            assert reached == list(range(total)), f"MISSION_ITEM_REACHED seqs {reached}"
-            done = wire.latest("MISSION_CURRENT")
-            assert done.mission_state == M.MISSION_STATE_COMPLETE and done.total == total + 1, f"{done}"
-            landed = [m.landed_state for m in wire.of("EXTENDED_SYS_STATE")]
-            changes = [s for i, s in enumerate(landed) if i == 0 or s != landed[i - 1]]
-            assert changes == [M.MAV_LANDED_STATE_ON_GROUND, M.MAV_LANDED_STATE_IN_AIR, M.MAV_LANDED_STATE_ON_GROUND], \
-                f"landed_state went {changes}"
-            texts = wire.statustexts()
-            assert "Auto-disarm: landed" in texts, texts
+            yield mission, telemetry, action, script, wire
     finally:
         wire.close()
+
+
+@pytest.mark.timeout(60)
+def test_mission_example_with_rtl_ends_by_itself(stack):
+    with mission_example(stack, return_to_launch=True) as (mission, telemetry, action, script, wire):
+        assert not telemetry.in_air() and telemetry.landed_state() == LandedState.ON_GROUND
+        home = telemetry.home()
+        action.arm()
+        wait_until(lambda: telemetry.landed_state() == LandedState.IN_AIR, 3.0,
+                   lambda: f"an armed PX4 rover is 'in air'; {wire.summary()}")
+        mission.start_mission()
+        assert script.ended.wait(40.0), \
+            f"in_air never went true then false: {script.in_air}; progress {script.progress}; {wire.summary()}"
+
+        total = len(WAYPOINTS_NE)
+        assert script.progress[-1] == (total, total), f"progress ended at {script.progress[-1]}"
+        assert mission.is_mission_finished(), f"is_mission_finished() false; {wire.summary()}"
+        currents = [c for c, _ in script.progress]
+        assert currents == sorted(currents), f"progress went backwards: {script.progress}"
+        assert telemetry.flight_mode() == FlightMode.RETURN_TO_LAUNCH
+        assert telemetry.landed_state() == LandedState.ON_GROUND
+        assert dist_to(telemetry.position(), home.latitude_deg, home.longitude_deg) < 1.5, "landed away from home"
+        wait_until(lambda: not telemetry.armed(), 5.0,
+                   lambda: f"no auto-disarm after COM_DISARM_LAND at home; {wire.summary()}")
+
+        # On the wire: the RTL item (seq 3) is never "reached"; MISSION_CURRENT says complete, of 4 items.
+        reached = [m.seq for m in wire.of("MISSION_ITEM_REACHED")]
+        assert reached == list(range(total)), f"MISSION_ITEM_REACHED seqs {reached}"
+        done = wire.latest("MISSION_CURRENT")
+        assert done.mission_state == M.MISSION_STATE_COMPLETE and done.total == total + 1, f"{done}"
+        landed = [m.landed_state for m in wire.of("EXTENDED_SYS_STATE")]
+        changes = [s for i, s in enumerate(landed) if i == 0 or s != landed[i - 1]]
+        assert changes == [M.MAV_LANDED_STATE_ON_GROUND, M.MAV_LANDED_STATE_IN_AIR, M.MAV_LANDED_STATE_ON_GROUND], \
+            f"landed_state went {changes}"
+        texts = wire.statustexts()
+        assert "Auto-disarm: landed" in texts, texts
 
 
 @pytest.mark.timeout(60)
 def test_mission_without_rtl_holds_armed_until_the_script_disarms(stack):
-    wire = Wire(stack.gcs_url())
-    wire.start()
-    try:
-        with mavsdk_system(stack) as system:
-            mission, telemetry, action = Mission(system), Telemetry(system), Action(system)
-            script = ExampleScript(mission, telemetry)
-            mission.set_return_to_launch_after_mission(False)
-            mission.upload_mission(plan())
-            wait_healthy_and_armable(telemetry)
-            action.arm()
-            mission.start_mission()
-            wait_until(mission.is_mission_finished, 40.0,
-                       lambda: f"is_mission_finished() false; progress {mission.mission_progress()}; {wire.summary()}",
-                       interval=0.1)
-            total = len(WAYPOINTS_NE)
-            wait_until(lambda: script.progress and script.progress[-1] == (total, total), 3.0,
-                       lambda: f"progress {script.progress}")
-            last_lat, last_lon = offset_deg(*WAYPOINTS_NE[-1])
-            assert dist_to(telemetry.position(), last_lat, last_lon) < 1.5, "finished away from the last waypoint"
-            # PX4's rover holds there, armed and "in air": it does not disarm at a mission's end.
-            wire.wait_sim_s(4.0)
-            assert telemetry.armed() and telemetry.in_air(), "the rover disarmed by itself at the mission's end"
-            assert telemetry.landed_state() == LandedState.IN_AIR and not script.ended.is_set()
-            assert wire.latest("MISSION_CURRENT").mission_state == M.MISSION_STATE_COMPLETE
-            action.disarm()
-            assert script.ended.wait(5.0), f"disarming did not end the script: in_air {script.in_air}"
-            assert telemetry.landed_state() == LandedState.ON_GROUND and not telemetry.armed()
-    finally:
-        wire.close()
+    with mission_example(stack, return_to_launch=False) as (mission, telemetry, action, script, wire):
+        action.arm()
+        mission.start_mission()
+        wait_until(mission.is_mission_finished, 40.0,
+                   lambda: f"is_mission_finished() false; progress {mission.mission_progress()}; {wire.summary()}",
+                   interval=0.1)
+        total = len(WAYPOINTS_NE)
+        wait_until(lambda: script.progress and script.progress[-1] == (total, total), 3.0,
+                   lambda: f"progress {script.progress}")
+        last_lat, last_lon = offset_deg(*WAYPOINTS_NE[-1])
+        assert dist_to(telemetry.position(), last_lat, last_lon) < 1.5, "finished away from the last waypoint"
+        # PX4's rover holds there, armed and "in air": it does not disarm at a mission's end.
+        wire.wait_sim_s(4.0)
+        assert telemetry.armed() and telemetry.in_air(), "the rover disarmed by itself at the mission's end"
+        assert telemetry.landed_state() == LandedState.IN_AIR and not script.ended.is_set()
+        assert wire.latest("MISSION_CURRENT").mission_state == M.MISSION_STATE_COMPLETE
+        action.disarm()
+        assert script.ended.wait(5.0), f"disarming did not end the script: in_air {script.in_air}"
+        assert telemetry.landed_state() == LandedState.ON_GROUND and not telemetry.armed()
