@@ -73,6 +73,19 @@ def start_stack(tmp_path, vehicles=("rover",), speedup="4", extra=(), offset=Non
     return stack
 
 
+def second_stack_on_the_same_ports(stack, param_dir, extra=(), vehicles="rover"):
+    """A second `bridge up` on the first stack's instance offset (its own GCS port): it must fail at once,
+    without a traceback. Returns what it printed (which should name the port it found taken)."""
+    second = subprocess.run(
+        [sys.executable, "-m", "bridge", "up", "--vehicles", vehicles, "--speedup", "2", "--duration", "5", *extra,
+         "--instance-offset", str(stack.offset), "--gcs-port", str(stack.gcs_port + 500),
+         "--param-dir", str(param_dir)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    out = second.stdout + second.stderr
+    assert second.returncode != 0, out
+    assert "Traceback" not in out, out
+    return out
+
+
 @pytest.fixture
 def rover_stack(tmp_path):
     stack = start_stack(tmp_path)

@@ -3,7 +3,6 @@ the datagrams both ways (seeded), and QGroundControl's transfers over it (tests/
 The lossy-link tests and the loss bench use it.
 """
 import math
-import os
 import socket
 import time
 from dataclasses import dataclass, field

@@ -6,9 +6,7 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
-import pytest
 from pymavlink import mavutil
 
 from geodesy import LocalFrame

@@ -13,16 +13,13 @@ world, and a refusal says why.
 """
 import math
 import multiprocessing
-import os
 import socket
-import subprocess
-import sys
 import threading
 import time
 
 from pymavlink import mavutil
 
-from tests.conftest import ROOT
+from tests.conftest import second_stack_on_the_same_ports
 from tests.mavclient import Client
 
 M = mavutil.mavlink
@@ -147,15 +144,8 @@ def test_a_stranger_on_the_plant_port_is_refused_and_a_second_stack_names_the_po
 
 
 def _second_stack_refused(stack, param_dir, extra, port):
-    second = subprocess.run(
-        [sys.executable, "-m", "bridge", "up", "--vehicles", "heli", "--speedup", "2", *extra,
-         "--instance-offset", str(stack.offset), "--gcs-port", str(stack.gcs_port + 500),
-         "--param-dir", str(param_dir), "--duration", "5"],
-        cwd=ROOT, capture_output=True, text=True, timeout=60)
-    out = second.stdout + second.stderr
-    assert second.returncode != 0, out
+    out = second_stack_on_the_same_ports(stack, param_dir, extra, vehicles="heli")
     assert str(port) in out and "in use" in out, out
-    assert "Traceback" not in out, out
 
 
 def test_more_udp_clients_than_the_peer_table_holds(stack_factory):

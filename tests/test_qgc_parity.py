@@ -3,10 +3,8 @@ stack: the parameter cache handshake (_HASH_CHECK), the parameters QGC's PX4 set
 protocol queries (PROTOCOL_VERSION, standard modes, AUTOPILOT_VERSION's git hash) and the streams and
 message intervals PX4 serves.
 """
-import os
 import struct
 import subprocess
-import time
 
 import pytest
 from pymavlink import mavutil

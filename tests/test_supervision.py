@@ -13,13 +13,12 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import time
 
 from pymavlink import mavutil
 
 from bridge.ports import ports_for
-from tests.conftest import ROOT, start_stack
+from tests.conftest import second_stack_on_the_same_ports, start_stack
 from tests.mavclient import Client, Recorder
 from tests.test_pymavlink_rover import REL, WP, download, offset_deg, upload
 
@@ -215,23 +214,12 @@ def _bindable(kind, port):
                                  "; ".join(line for line in holders.splitlines() if f":{port} " in line)) from None
 
 
-def _second_stack(stack, param_dir):
-    """A second stack on the first one's ports (its own GCS port): it must exit non-zero; its output."""
-    second = subprocess.run(
-        [sys.executable, "-m", "bridge", "up", "--vehicles", "rover", "--speedup", "2", "--duration", "5",
-         "--instance-offset", str(stack.offset), "--gcs-port", str(stack.gcs_port + 500),
-         "--param-dir", str(param_dir)], cwd=ROOT, capture_output=True, text=True, timeout=30)
-    out = second.stdout + second.stderr
-    assert second.returncode != 0, out
-    return out
-
-
 def test_d_a_port_clash_fails_fast_naming_the_port_and_the_first_stack_flies_on(tmp_path):
     stack = start_stack(str(tmp_path), vehicles=("rover",), speedup="2")
     gcs = Client(stack.gcs_url())
     try:
         gcs.wait_heartbeat()
-        out = _second_stack(stack, tmp_path / "params2")
+        out = second_stack_on_the_same_ports(stack, tmp_path / "params2")
         assert f"{18570 + stack.offset}" in out and "in use" in out, out
         assert "restarting" not in out and "Traceback" not in out, out      # a start-up failure is no crash
         gcs.drain()

@@ -49,9 +49,8 @@ import numpy as np
 from .. import kernels
 from ..setpoint import Setpoint
 from . import inner_loop
-from .inner_loop import (S_ATT_PITCH, S_ATT_ROLL, S_ATT_YAW, S_COLLECTIVE, S_COLLECTIVE_CMD, S_NAN_SEEN,
-                         S_ON_GROUND, S_OUT, S_OUTER_DT, S_OVERRIDE, S_OVERRIDE_P, S_RUN_TIME, S_SAT, S_SPOOLED,
-                         S_YAW_RATE_FF)
+from .inner_loop import (S_COLLECTIVE, S_COLLECTIVE_CMD, S_NAN_SEEN, S_ON_GROUND, S_OUT, S_OUTER_DT, S_OVERRIDE,
+                         S_OVERRIDE_P, S_RUN_TIME, S_SAT, S_SPOOLED, S_YAW_RATE_FF)
 
 DEG = math.pi / 180.0
 _HOLD = Setpoint("trajectory")          # no position, velocity or yaw: hold where we are

@@ -4,7 +4,6 @@ import math
 import os
 import statistics
 import tempfile
-import time
 
 from geodesy import LocalFrame
 from missions.formats import Plan, PlanItem, write_plan
@@ -117,8 +116,8 @@ def bench_speed_step(tmp):
     overshoot = (peak - 2.0) / 2.0 * 100
     steady = abs(statistics.mean(cruise) - 2.0)
     ok = t90 - t10 <= 2.5 and overshoot <= 10 and steady <= 0.05
-    print(f"\n[rover] speed step 0 -> 2 m/s (reference R1: rise <= 2.5 s at 1 m/s^2, overshoot <= 10 %, "
-          f"steady error <= 0.05 m/s)")
+    print("\n[rover] speed step 0 -> 2 m/s (reference R1: rise <= 2.5 s at 1 m/s^2, overshoot <= 10 %, "
+          "steady error <= 0.05 m/s)")
     print(f"  rise 10-90 % {t90 - t10:.2f} s, overshoot {max(overshoot, 0):.1f} %, steady error {steady:.3f} m/s "
           f"(std {statistics.pstdev(cruise):.3f})   {verdict(ok)}")
     return int(not ok)
