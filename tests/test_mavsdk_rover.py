@@ -182,15 +182,22 @@ def test_mission_with_stop_then_rtl_and_hold(rover_stack):
             assert stopped >= 0.8 * hold_s, \
                 f"at waypoint {STOP_INDEX} (hold {hold_s} s) the rover stood still only {stopped:.1f} s (sim time)"
 
-            # Return to launch, then hold.
+            # Return to launch, and hold on the way: once home, a PX4 rover counts as landed and disarms
+            # itself after COM_DISARM_LAND (tests/test_rover_mission_end.py), so the hold comes before that.
             action.return_to_launch()
             wait_mode(telemetry, FlightMode.RETURN_TO_LAUNCH, wire=wire)
-            wait_until(lambda: dist_to(telemetry.position(), home.latitude_deg, home.longitude_deg) < 2.0, 30.0,
-                       lambda: f"RTL: still {dist_to(telemetry.position(), home.latitude_deg, home.longitude_deg):.1f}"
-                               f" m from home, mode {telemetry.flight_mode().name}; {wire.summary()}", interval=0.2)
+            from_home = lambda: dist_to(telemetry.position(), home.latitude_deg, home.longitude_deg)  # noqa: E731
+            start = from_home()
+            wait_until(lambda: from_home() < start - 3.0, 30.0,
+                       lambda: f"RTL: still {from_home():.1f} m from home (from {start:.1f}), mode "
+                               f"{telemetry.flight_mode().name}; {wire.summary()}", interval=0.2)
             action.hold()
             wait_mode(telemetry, FlightMode.HOLD, wire=wire)
-            assert telemetry.armed(), "the rover disarmed by itself"
+            wire.wait_sim_s(2.0)                 # its braking from cruise speed
+            held_at = from_home()
+            wire.wait_sim_s(3.0)
+            assert telemetry.armed(), "the rover disarmed by itself on its way home"
+            assert abs(from_home() - held_at) < 1.0, f"HOLD did not stop the rover: {held_at:.1f} -> {from_home():.1f} m"
             action.disarm()
             wait_until(lambda: not telemetry.armed(), 3.0, lambda: "telemetry.armed() stays true after disarm()")
     finally:
