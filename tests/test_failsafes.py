@@ -142,6 +142,10 @@ def _up(tmp_path, kind, speedup="max"):
     gcs.wait_heartbeat()
     gcs.mav.param_request_read_send(*gcs.target, b"SYS_AUTOSTART", -1)     # a client speaks: the streams start
     gcs.wait_ready()
+    if kind == "rover":
+        # These rovers are sent home from where they stand, at home: PX4's land detector would call one
+        # there landed and disarm it after COM_DISARM_LAND, racing the checks; RTL_LAND_DELAY -1 stays armed.
+        _set_param(gcs, "RTL_LAND_DELAY", -1.0)
     return stack, gcs
 
 

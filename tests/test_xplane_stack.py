@@ -212,9 +212,12 @@ def test_helicopter_takes_off_hovers_and_lands_through_xplane(cluster):
         north, east, down = inside["pos_ned_m"]
         assert not inside["on_ground"] and 2.5 < -down - 0.29 < 3.7 and math.hypot(north, east) < 1.5, inside
         assert gcs.command(M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
-        assert gcs.recv("STATUSTEXT", 30 / speed, lambda m: m.text == "Landed") is not None
+        # Streamed state, not the one-shot "Landed" text: a busy client's socket may drop a datagram.
+        landed = gcs.recv("EXTENDED_SYS_STATE", 30 / speed, lambda m: m.landed_state == M.MAV_LANDED_STATE_ON_GROUND)
+        assert landed is not None, "no landing reported (EXTENDED_SYS_STATE) after NAV_LAND"
         assert rig.truth()["on_ground"]
-        assert gcs.recv("STATUSTEXT", 10, lambda m: m.text == "Disarmed") is not None
+        disarmed = gcs.recv("HEARTBEAT", 10, lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert disarmed is not None, "no auto-disarm after the landing"
     finally:
         gcs.close()
 
